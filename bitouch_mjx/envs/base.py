@@ -1,0 +1,261 @@
+"""A small MJX base env shared by the four Bi-Touch tasks, compatible with brax's training wrappers.
+
+`reset(rng) -> State` and `step(state, action) -> State` are pure functions of JAX arrays. The task's
+own bookkeeping (TCP targets, goals, counters, its rng) lives in `state.info`, so that `step` is pure and
+a full reset (see `wrappers.AutoResetWrapper`) re-samples everything.
+
+Object shapes and masses that a task randomises per episode are kept in `state.info["object"]` and put
+into the model at each step (`model.replace(...)`), so one compiled env covers every object size.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from bitouch_mjx.models import layouts, scene
+from bitouch_mjx.models.controller import TcpController
+from bitouch_mjx.models.sim import physics_steps
+
+
+def common_config(task: str) -> ml_collections.ConfigDict:
+    """Keys every task has; the task's default_config() adds its own and its reward scales."""
+    lay = layouts.LAYOUTS[task]()
+    return ml_collections.ConfigDict(dict(
+        task=task,
+        ctrl_dt=0.1,  # s, policy at 10 Hz
+        sim_dt=lay.scene.timestep_s,  # s (see models/scene.py for why 5 ms)
+        episode_length=300,  # control steps
+        # Tactile images: mode depth | markers | indentation, square size in pixels.
+        tactile_enabled=True,
+        image_mode="depth",
+        image_size=128,
+        # Scene and sensor.
+        base_spacing_m=lay.scene.base_spacing_m,
+        table_height_m=lay.scene.table_height_m,
+        skin_stiffness_npm=lay.scene.skin_stiffness_npm,
+        skin_damping_nspm=lay.scene.skin_damping_nspm,
+        tip_friction=lay.scene.tip_friction,
+        table_friction=lay.scene.table_friction,
+        solver_iterations=lay.scene.iterations,
+        # Control: action 1 = these speeds.
+        max_speed_mps=lay.control.max_speed_mps,
+        max_yaw_rate_dps=float(np.rad2deg(lay.control.max_yaw_rate_radps)),
+        # A world whose speeds exceed this (m/s or rad/s) or turn non-finite is reset and counted.
+        max_qvel=50.0,
+    ))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class ObjectParams:
+    """Per-episode shape and mass of the task's objects, one row per object."""
+
+    size: jax.Array  # (n_obj, 3) geom half-sizes, m
+    mass: jax.Array  # (n_obj,) kg
+
+
+class BiTouchEnv(Env):
+    """Base env: the scene, the TCP controller, the tactile images and the instability guard."""
+
+    task: str = ""
+    eval_metrics: tuple = ()  # the metric names of the task's paper table row
+
+    def __init__(self, config: ml_collections.ConfigDict):
+        self.config = config
+        lay = layouts.LAYOUTS[self.task]()
+        dz = config.table_height_m - lay.scene.table_height_m
+        self._origin = np.array([*lay.task_origin, config.table_height_m])
+        scene_cfg = dataclasses.replace(
+            lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
+            skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
+            tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
+            iterations=config.solver_iterations, objects=tuple(self.scene_objects()))
+        shift = np.array([0.0, 0.0, dz, 0.0])
+        control_cfg = dataclasses.replace(
+            lay.control, ctrl_dt_s=config.ctrl_dt, max_speed_mps=config.max_speed_mps,
+            max_yaw_rate_radps=float(np.deg2rad(config.max_yaw_rate_dps)),
+            workspace_low=tuple(map(tuple, np.asarray(lay.control.workspace_low) + shift)),
+            workspace_high=tuple(map(tuple, np.asarray(lay.control.workspace_high) + shift)))
+        self.scene_config = scene_cfg
+        self.mj_model = scene.build_model(scene_cfg)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self.controller = TcpController(self.mj_model, config.base_spacing_m, control_cfg)
+        self.rest_tcp = np.asarray(lay.rest_tcp, np.float32) + shift.astype(np.float32)
+        self.rest_tcp_task = self.rest_tcp - np.array([*self._origin, 0.0], np.float32)
+        self.n_substeps = int(round(config.ctrl_dt / config.sim_dt))
+        m = self.mj_model
+        self._obj_geoms = np.array([m.geom(f"{o.name}_geom").id for o in scene_cfg.objects], int)
+        self._obj_bodies = np.array([m.body(o.name).id for o in scene_cfg.objects], int)
+        self._obj_qpos = np.array([m.jnt_qposadr[m.joint(f"{o.name}_free").id] for o in scene_cfg.objects], int)
+        self._obj_dof = np.array([m.jnt_dofadr[m.joint(f"{o.name}_free").id] for o in scene_cfg.objects], int)
+        self._core_qpos = np.array([[m.jnt_qposadr[m.joint(f"{a}/core_{ax}").id] for ax in "xyz"]
+                                    for a in scene.ARMS])
+        self._renderer = self._make_renderer() if config.tactile_enabled else None
+
+    # --- task hooks -------------------------------------------------------------------------------
+    def scene_objects(self) -> list:
+        raise NotImplementedError
+
+    def sample_objects(self, rng) -> ObjectParams:
+        """Per-episode object shapes and masses; default: as built."""
+        return ObjectParams(jnp.asarray(self.mj_model.geom_size[self._obj_geoms]),
+                            jnp.asarray(self.mj_model.body_mass[self._obj_bodies]))
+
+    def reset_task(self, rng, obj: ObjectParams):
+        """(object poses (n_obj, 7): position and quaternion, TCP targets (2, 4), task info), all in the
+        task frame (origin on the table surface at the task origin)."""
+        raise NotImplementedError
+
+    def task_step(self, data: mjx.Data, info: dict, tcp) -> tuple:
+        """(reward, done, metrics, info) after a physics step; `tcp` = measured TCP poses, task frame."""
+        raise NotImplementedError
+
+    def goal_obs(self, info: dict) -> jax.Array:
+        """The goal information the policy sees (as in the paper)."""
+        raise NotImplementedError
+
+    def perturb(self, data: mjx.Data, info: dict) -> tuple:
+        """External forces before a physics step; default none."""
+        return data, info
+
+    # --- brax Env API -----------------------------------------------------------------------------
+    def reset(self, rng: jax.Array) -> State:
+        rng, k_obj, k_task = jax.random.split(rng, 3)
+        obj = self.sample_objects(k_obj)
+        poses, target, task_info = self.reset_task(k_task, obj)
+        model = self._model(obj)
+        data = mjx.make_data(self.mj_model)
+        target = self.world_frame(target)
+        qpos = self.controller.qpos_for(data.qpos, target)
+        poses = poses.at[:, :3].add(jnp.asarray(self._origin))
+        qpos = qpos.at[self._obj_qpos[:, None] + jnp.arange(7)].set(poses)
+        data = data.replace(qpos=qpos, ctrl=self.controller.servo_targets(target))
+        data = mjx.forward(model, data)
+        info = dict(rng=rng, target=target, object=obj, unstable=jnp.zeros(()), **task_info)
+        tcp = self.task_frame(self.controller.measured_tcp(data.site_xpos, data.site_xmat))
+        _, _, metrics, info = self.task_step(data, info, tcp)
+        metrics = jax.tree.map(jnp.zeros_like, metrics)
+        metrics["unstable"] = jnp.zeros(())
+        obs = self._obs(data, info, tcp)
+        return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        info = dict(state.info)
+        info["rng"], _ = jax.random.split(info["rng"])
+        model = self._model(info["object"])
+        target = self.controller.integrate(info["target"], action)
+        data, info = self.perturb(state.pipeline_state, info)
+        data = physics_steps(model, data, self.controller.servo_targets(target), self.n_substeps)
+        info["target"] = target
+        unstable = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+                     & (jnp.max(jnp.abs(data.qvel)) < self.config.max_qvel))
+        # An unstable world never reaches the learner as NaN: sanitise, end the episode and count it; the
+        # auto-reset wrapper then starts a fresh episode from the (finite) reset state.
+        data = jax.tree.map(lambda x: jnp.where(unstable, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), x)
+                            if jnp.issubdtype(x.dtype, jnp.floating) else x, data)
+        tcp = self.task_frame(self.controller.measured_tcp(data.site_xpos, data.site_xmat))
+        reward, done, metrics, info = self.task_step(data, info, tcp)
+        metrics["unstable"] = unstable.astype(jnp.float32)
+        obs = jax.tree.map(lambda x: jnp.where(unstable, 0.0, x), self._obs(data, info, tcp))
+        reward = jnp.where(unstable, 0.0, jnp.nan_to_num(reward))
+        done = jnp.maximum(done.astype(jnp.float32), unstable.astype(jnp.float32))
+        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    @property
+    def observation_size(self):
+        if not hasattr(self, "_obs_shapes"):
+            obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
+            self._obs_shapes = {k: tuple(v.shape) for k, v in obs.items()}
+        return self._obs_shapes
+
+    @property
+    def action_size(self) -> int:
+        return self.controller.cfg.action_size
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    # --- helpers ----------------------------------------------------------------------------------
+    def task_frame(self, pose_world):
+        """World poses (..., 4) to the task frame (shifted to the task origin on the table)."""
+        return pose_world - jnp.array([*self._origin, 0.0])
+
+    def world_frame(self, pose_task):
+        return pose_task + jnp.array([*self._origin, 0.0])
+
+    def _model(self, obj: ObjectParams) -> mjx.Model:
+        m = self.mjx_model
+        g, b = self._obj_geoms, self._obj_bodies
+        # Box inertia from half-sizes; spheres/capsules in these tasks are not randomised.
+        sx, sy, sz = obj.size[:, 0], obj.size[:, 1], obj.size[:, 2]
+        inertia = obj.mass[:, None] / 3.0 * jnp.stack([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2], -1)
+        return m.replace(
+            geom_size=m.geom_size.at[g].set(obj.size),
+            geom_rbound=m.geom_rbound.at[g].set(jnp.linalg.norm(obj.size, axis=-1)),
+            geom_aabb=m.geom_aabb.at[g, 3:].set(obj.size),
+            body_mass=m.body_mass.at[b].set(obj.mass),
+            body_inertia=m.body_inertia.at[b].set(inertia))
+
+    def object_poses(self, data: mjx.Data):
+        """(n_obj, 4) object (x, y, z, yaw) in the task frame."""
+        q = data.qpos[self._obj_qpos[:, None] + jnp.arange(7)]
+        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+        yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y**2 + z**2))
+        return self.task_frame(jnp.concatenate([q[:, :3], yaw[:, None]], -1))
+
+    def core_deflection(self, data: mjx.Data):
+        """(2, 3) skin core displacement (normal, shear y, shear z) in m; normal < 0 when pressed."""
+        return data.qpos[self._core_qpos]
+
+    def _make_renderer(self):
+        from bitouch_mjx.tactile import TactileConfig, TactileRenderer
+
+        cfg = TactileConfig(image_size=self.config.image_size, image_mode=self.config.image_mode)
+        names = [f"{o.name}_geom" for o in self.scene_config.objects]
+        return TactileRenderer(self.mj_model, object_geoms=names, config=cfg)
+
+    def tactile(self, data: mjx.Data, info: dict):
+        s = self.config.image_size
+        if self._renderer is None:
+            return jnp.zeros((2, s, s), jnp.float32)
+        return self._renderer(data, geom_size=info["object"].size)
+
+    def _obs(self, data, info, tcp):
+        yaw = tcp[:, 3]
+        arms = jnp.concatenate([tcp[:, :3], jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]], -1).reshape(-1)
+        proprio = jnp.concatenate([arms, self.goal_obs(info)]).astype(jnp.float32)
+        objs = self.object_poses(data)
+        oyaw = objs[:, 3]
+        obj_feats = jnp.concatenate([objs[:, :3], jnp.cos(oyaw)[:, None], jnp.sin(oyaw)[:, None]], -1)
+        force = self.core_deflection(data) * self.config.skin_stiffness_npm  # N, spring force per axis
+        privileged = jnp.concatenate([obj_feats.reshape(-1), force.reshape(-1), self.privileged_goal(info),
+                                      info["object"].size.reshape(-1)]).astype(jnp.float32)
+        return {"tactile": self.tactile(data, info), "proprio": proprio, "privileged": privileged}
+
+    def privileged_goal(self, info):
+        return self.goal_obs(info)
+
+    # --- CPU-side conveniences (rendering, notebooks) ----------------------------------------------
+    def reset_mj_data(self, seed: int = 0):
+        """(MjModel, MjData) on the CPU of a reset episode, for rendering and inspection."""
+        return self.to_mujoco(jax.jit(self.reset)(jax.random.PRNGKey(seed)))
+
+    def to_mujoco(self, state: State):
+        """(MjModel, MjData) on the CPU for one (unbatched) state, with that episode's object shapes."""
+        model = copy.copy(self.mj_model)
+        obj = state.info["object"]
+        model.geom_size[self._obj_geoms] = np.asarray(obj.size)
+        model.body_mass[self._obj_bodies] = np.asarray(obj.mass)
+        d = mujoco.MjData(model)
+        mjx.get_data_into(d, model, state.pipeline_state)
+        mujoco.mj_forward(model, d)
+        return model, d

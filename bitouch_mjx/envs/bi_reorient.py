@@ -1,0 +1,138 @@
+"""Bi-reorient: two arms turn an object at the table's centre to a goal angle about z while keeping its
+centre in place, the sensors normal to its end faces (paper Sec. III-C-2, Eq. 2)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
+from bitouch_mjx.envs.geometry import cosine_distance, unit, wrap_angle
+from bitouch_mjx.models.scene import ObjectSpec
+
+
+def default_config() -> ml_collections.ConfigDict:
+    c = common_config("bi_reorient")
+    c.episode_length = 400  # 90° of a 200 mm object at 5 mm/s takes ~310 steps, plus the 10-step hold
+    c.object_length_m = (0.05, 0.20)  # paper: U(50, 200) mm, between the two sensors
+    c.object_depth_m = 0.05
+    c.object_height_m = 0.10  # original
+    c.object_mass_kg = 0.05  # original
+    c.goal_angle_deg = (30.0, 90.0)  # paper: U(30°, 90°)
+    c.goal_direction = "both"  # both | ccw | cw (the paper trained one policy per direction on the robot)
+    c.large_angle_bias = 2.0  # p(angle) ∝ angle^(bias-1) over the range: >1 samples larger angles more often
+    c.n_subgoals = 10  # the goal angle split evenly, as a curriculum
+    c.subgoal_tolerance_rad = 0.04  # original
+    c.hold_steps = 10  # the final pose must hold this long
+    c.desired_indentation_m = (0.003, 0.008)  # original: U(3, 8) mm, sets the desired contact points
+    c.max_indentation_m = 0.008  # deeper than this counts as over-squeezing
+    c.max_drift_m = 0.08  # object centre further than this from its start ends the episode
+    c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
+        position=2.0,  # w1: object centre stays where it started, per m
+        orientation=1.0,  # w2: object angle reaches the current subgoal, S(θ_goal, θ_obj)
+        tip_alignment=2.0,  # w3: each sensor normal to the object's end face, Σ S
+        contact_point=3.0,  # w4: each TCP at its desired contact point, Σ ‖p_ctrl − p_e‖ per m
+        over_squeeze=1.0,  # penalty per mm of skin indentation beyond max_indentation_m
+        success=0.0,  # bonus on the step the hold completes
+    )))
+    return c
+
+
+def bi_reorient_reward(p_obj0, p_obj, th_goal, th_obj, th_e, th_e_target, p_ctrl, p_e, indentation,
+                       max_indentation, scales):
+    """Eq. (2): R = -w1‖p0 - p‖ - w2 S(θg, θo) - w3 Σ S(θei, θei*) - w4 Σ ‖p_ctrl_i - p_ei‖, plus the
+    paper's over-squeeze penalty. Returns (reward, {term: value}) with terms before scaling."""
+    terms = dict(
+        position=-jnp.linalg.norm(p_obj0 - p_obj),
+        orientation=-cosine_distance(th_goal, th_obj),
+        tip_alignment=-jnp.sum(cosine_distance(th_e, th_e_target)),
+        contact_point=-jnp.sum(jnp.linalg.norm(p_ctrl - p_e, axis=-1)),
+        over_squeeze=-jnp.sum(jnp.maximum(indentation - max_indentation, 0.0)) * 1000.0,
+    )
+    return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+def tip_targets(th_obj):
+    """Sensor yaw that is normal to each end face: arm1 (at -y) looks along +y at rest, arm2 along -y.
+    The paper writes (-1)^i (π/2 + θ) in its own angle convention; here both point into the object."""
+    return jnp.stack([th_obj + jnp.pi / 2, th_obj - jnp.pi / 2])
+
+
+def contact_points(p_obj, th_obj, length, indentation):
+    """Desired contact points either side of the object: on its end faces, pressed in by `indentation`."""
+    half = length / 2 - indentation
+    axis = unit(th_obj + jnp.pi / 2)  # the object's long axis (its local y)
+    return jnp.stack([p_obj - half * axis, p_obj + half * axis])
+
+
+class BiReorient(BiTouchEnv):
+    task = "bi_reorient"
+    eval_metrics = ("translation_error_mm", "orientation_error_deg", "success")
+
+    def scene_objects(self):
+        c = self.config
+        return [ObjectSpec("object", "box", (c.object_depth_m / 2, max(c.object_length_m) / 2, c.object_height_m / 2),
+                           (0.0, 0.0, c.table_height_m + c.object_height_m / 2), c.object_mass_kg)]
+
+    def sample_objects(self, rng):
+        c = self.config
+        length = jax.random.uniform(rng, (), minval=c.object_length_m[0], maxval=c.object_length_m[1])
+        size = jnp.array([[c.object_depth_m / 2, length / 2, c.object_height_m / 2]])
+        return ObjectParams(size, jnp.array([c.object_mass_kg]))
+
+    def reset_task(self, rng, obj):
+        c = self.config
+        k_ang, k_dir, k_ind = jax.random.split(rng, 3)
+        lo, hi = np.deg2rad(c.goal_angle_deg)
+        u = jax.random.uniform(k_ang) ** (1.0 / c.large_angle_bias)
+        angle = lo + (hi - lo) * u
+        sign = {"ccw": 1.0, "cw": -1.0}.get(c.goal_direction)
+        if sign is None:
+            sign = jnp.where(jax.random.bernoulli(k_dir), 1.0, -1.0)
+        goal = sign * angle
+        half_len = obj.size[0, 1]
+        pose = jnp.array([[0.0, 0.0, c.object_height_m / 2, 1.0, 0.0, 0.0, 0.0]])
+        target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-half_len, half_len]))
+        info = dict(goal_angle=goal, subgoal=jnp.ones((), jnp.int32), hold=jnp.zeros((), jnp.int32),
+                    p_obj0=jnp.zeros(2),
+                    indentation=jax.random.uniform(k_ind, (), minval=c.desired_indentation_m[0],
+                                                   maxval=c.desired_indentation_m[1]))
+        return pose, target, info
+
+    def subgoal_angle(self, info):
+        return info["goal_angle"] * info["subgoal"] / self.config.n_subgoals
+
+    def goal_obs(self, info):
+        th = self.subgoal_angle(info)
+        return jnp.array([jnp.cos(th), jnp.sin(th), info["goal_angle"]])
+
+    def task_step(self, data, info, tcp):
+        c = self.config
+        obj = self.object_poses(data)[0]
+        p_obj, th_obj = obj[:2], obj[3]
+        th_goal = self.subgoal_angle(info)
+        length = info["object"].size[0, 1] * 2
+        p_ctrl = contact_points(p_obj, th_obj, length, info["indentation"])
+        press = -self.core_deflection(data)[:, 0]
+        reward, terms = bi_reorient_reward(info["p_obj0"], p_obj, th_goal, th_obj, tcp[:, 3], tip_targets(th_obj),
+                                           p_ctrl, tcp[:, :2], press, c.max_indentation_m, c.reward_config.scales)
+        # Subgoals advance when reached; the last one must then hold for hold_steps.
+        at_goal = jnp.abs(wrap_angle(th_obj - th_goal)) < c.subgoal_tolerance_rad
+        last = info["subgoal"] >= c.n_subgoals
+        subgoal = jnp.where(at_goal & ~last, info["subgoal"] + 1, info["subgoal"])
+        hold = jnp.where(at_goal & last, info["hold"] + 1, 0)
+        success = hold >= c.hold_steps
+        drift = jnp.linalg.norm(p_obj - info["p_obj0"])
+        reward = reward + c.reward_config.scales.success * success
+        done = success | (drift > c.max_drift_m) | (obj[2] < c.table_height_m - 0.05)
+        info = dict(info, subgoal=subgoal, hold=hold)
+        metrics = dict(terms)
+        metrics.update(
+            translation_error_mm=drift * 1000.0,
+            orientation_error_deg=jnp.rad2deg(jnp.abs(wrap_angle(th_obj - info["goal_angle"]))),
+            subgoal=subgoal.astype(jnp.float32),
+            success=success.astype(jnp.float32),
+            indentation_mm=jnp.max(press) * 1000.0,
+        )
+        return reward, done, metrics, info

@@ -1,0 +1,30 @@
+"""Small geometric helpers shared by the task rewards."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def cosine_distance(a, b):
+    """S(a, b) = 1 - cos(a - b), the paper's angle distance (0 when aligned, 2 when opposite)."""
+    return 1.0 - jnp.cos(a - b)
+
+
+def wrap_angle(a):
+    """Angle wrapped to (-π, π]."""
+    return jnp.pi - jnp.mod(jnp.pi - a, 2 * jnp.pi)
+
+
+def nearest_face_angle(yaw, reference, faces: int = 4):
+    """The object's face-normal angle closest to `reference`, for a body symmetric under 2π/faces turns."""
+    period = 2 * jnp.pi / faces
+    d = yaw - reference
+    return reference + (d - period * jnp.round(d / period))
+
+
+def rotate2d(v, angle):
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+
+def unit(angle):
+    return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)

@@ -1,0 +1,147 @@
+"""Compose the Bi-Touch scene with MjSpec: one MG400 (with its TacTip) attached twice, the support table,
+and the task's objects. Contacts are explicit pairs only, where they matter for the task.
+
+Timestep: 5 ms with implicitfast. The stiffest element is the k = 500 N/m skin spring on a 50 g core
+(ω ≈ 100 rad/s, ω·dt ≈ 0.5), and the arm's stiff position servos are integrated implicitly; 5 ms is the
+largest step at which pressing, pushing and the 1 N-per-2 mm skin test stay stable, and every substep per
+0.1 s control step costs MJX throughput (20 substeps here).
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets" / "mjcf"
+ARMS = ("arm1", "arm2")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectSpec:
+    """A free rigid object resting on (or above) the table. size: MuJoCo geom half-sizes (m)."""
+
+    name: str
+    type: str = "box"  # box | sphere | capsule (MJX has no cylinder-box collision)
+    size: tuple = (0.03, 0.03, 0.03)
+    pos: tuple = (0.0, 0.0, 0.15)  # world position of the centre (m)
+    mass_kg: float = 0.4
+    rgba: tuple = (0.2, 0.5, 0.9, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneConfig:
+    base_spacing_m: float = 0.70  # paper: arm bases 700 mm apart, facing each other
+    table_height_m: float = 0.12  # paper: 120 mm support table between the arms
+    table_size_m: tuple = (1.0, 0.5)
+    skin_stiffness_npm: float = 500.0  # TacTip core spring, normal and tangential (N/m)
+    skin_damping_nspm: float = 0.0  # (N s/m)
+    tip_friction: float = 0.65  # tip-object
+    table_friction: float = 0.065  # object-table
+    object_friction: float = 0.3  # object-object
+    timestep_s: float = 0.005
+    # Newton iterations (a cap: MJX stops early once converged). 4 left the solver unconverged when a
+    # light object is squeezed between the skins and objects were launched at metres per second; 10 is
+    # the smallest cap that kept every task's random-command rollout stable (tests/test_models.py).
+    iterations: int = 10
+    ls_iterations: int = 6
+    objects: tuple = ()
+    fixed_objects: bool = False  # objects welded to the world (tests: pressing into a fixed box)
+
+
+def arm_base_pose(arm: str, base_spacing_m: float):
+    """(position, yaw) of an arm's mounting frame: arm1 at y = -s/2 facing +y, arm2 at +s/2 facing -y."""
+    sign = -1.0 if arm == "arm1" else 1.0
+    return np.array([0.0, sign * base_spacing_m / 2, 0.0]), -sign * np.pi / 2
+
+
+def _tactip_spec(cfg: SceneConfig) -> mujoco.MjSpec:
+    tactip = mujoco.MjSpec.from_file(str(ASSETS / "tactip.xml"))
+    for j in tactip.joints:
+        j.stiffness = [cfg.skin_stiffness_npm, 0.0, 0.0]  # linear term only (N/m)
+        j.damping = [cfg.skin_damping_nspm, 0.0, 0.0]
+    return tactip
+
+
+def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec()
+    spec.modelname = "bitouch"
+    spec.compiler.degree = False
+    opt = spec.option
+    opt.timestep = cfg.timestep_s
+    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    opt.iterations = cfg.iterations
+    opt.ls_iterations = cfg.ls_iterations
+    opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.add_material(name="table", rgba=[0.35, 0.55, 0.85, 1])
+    spec.add_material(name="floor", rgba=[0.5, 0.5, 0.5, 1])
+    wb = spec.worldbody
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 960
+    wb.add_light(pos=[0, 0, 1.5], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.05], material="floor",
+                contype=0, conaffinity=0)
+    # The table top is a box for looks; contacts use a plane at its surface (plane-box is cheap in MJX).
+    lx, ly = cfg.table_size_m
+    h = cfg.table_height_m
+    wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[lx / 2, ly / 2, 0.01], pos=[0, 0, h - 0.01],
+                material="table", contype=0, conaffinity=0)
+    wb.add_geom(name="table_surface", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[lx / 2, ly / 2, 0.01],
+                pos=[0, 0, h], contype=0, conaffinity=0, group=3, material="table")
+    for arm in ARMS:
+        pos, yaw = arm_base_pose(arm, cfg.base_spacing_m)
+        frame = wb.add_frame(pos=pos, quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+        spec.attach(mujoco.MjSpec.from_file(str(ASSETS / "mg400.xml")), frame=frame, prefix=f"{arm}/")
+        spec.attach(_tactip_spec(cfg), site=spec.site(f"{arm}/flange"), prefix=f"{arm}/")
+    gtype = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+             "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE}
+    for obj in cfg.objects:
+        body = wb.add_body(name=obj.name, pos=list(obj.pos))
+        if not cfg.fixed_objects:
+            body.add_freejoint(name=f"{obj.name}_free")
+        body.add_geom(name=f"{obj.name}_geom", type=gtype[obj.type], size=list(obj.size), mass=obj.mass_kg,
+                      rgba=list(obj.rgba), contype=0, conaffinity=0)
+    _add_pairs(spec, cfg)
+    return spec
+
+
+def _add_pairs(spec: mujoco.MjSpec, cfg: SceneConfig):
+    # Pair friction: (slide, slide, torsional, rolling, rolling). Explicit pairs set friction exactly;
+    # MuJoCo would otherwise take the larger of the two geoms' frictions.
+    def pair(g1, g2, mu, **kw):
+        spec.add_pair(geomname1=g1, geomname2=g2, condim=3, friction=[mu, mu, 0.005, 0.0001, 0.0001], **kw)
+
+    cores = [f"{arm}/core_geom" for arm in ARMS]
+    objects = [f"{o.name}_geom" for o in cfg.objects]
+    # A short contact time constant and hard impedance keep skin-contact penetration well below the spring
+    # deflection, so the skin's N/m stiffness is what the object feels.
+    skin = dict(solref=[2 * cfg.timestep_s, 1.0], solimp=[0.99, 0.999, 0.001, 0.5, 2.0])
+    for c in cores:
+        for o in objects:
+            pair(c, o, cfg.tip_friction, **skin)
+    pair(cores[0], cores[1], cfg.tip_friction, **skin)
+    if not cfg.fixed_objects:
+        for o in objects:
+            pair(o, "table_surface", cfg.table_friction)
+    for i, a in enumerate(objects):
+        for b in objects[i + 1:]:
+            pair(a, b, cfg.object_friction)
+
+
+def build_model(cfg: SceneConfig) -> mujoco.MjModel:
+    return build_spec(cfg).compile()
+
+
+def arm_clearance(model: mujoco.MjModel, data: mujoco.MjData, distmax: float = 0.2) -> float:
+    """Smallest distance (m) between any geom of arm1 and any geom of arm2 (negative: they overlap).
+
+    Arm links take no part in physics contacts for speed; this check is how arm-arm collision is caught.
+    """
+    ids = {arm: [g for g in range(model.ngeom) if model.geom(g).name.startswith(f"{arm}/")] for arm in ARMS}
+    fromto = np.zeros(6)
+    best = distmax
+    for g1 in ids["arm1"]:
+        for g2 in ids["arm2"]:
+            best = min(best, mujoco.mj_geomDistance(model, data, g1, g2, distmax, fromto))
+    return best

@@ -1,0 +1,60 @@
+"""Render a task's scene offscreen to a PNG: `python -m bitouch_mjx.render --task bi_reorient --out scene.png`."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+
+def scene_camera(lookat=(0.0, 0.0, 0.15), distance=1.1, azimuth=135.0, elevation=-30.0):
+    import mujoco
+
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+    return cam
+
+
+def render_task(task: str, width: int = 960, height: int = 720, seed: int = 0) -> np.ndarray:
+    """RGB image (H, W, 3) of the task's scene after a reset."""
+    import mujoco
+
+    from bitouch_mjx import envs
+
+    env = envs.make(task)
+    model, data = env.reset_mj_data(seed)
+    with mujoco.Renderer(model, height=height, width=width) as r:
+        r.update_scene(data, camera=scene_camera())
+        return r.render()
+
+
+def main(argv=None) -> int:
+    from bitouch_mjx import envs
+
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--task", default="bi_reorient")
+    p.add_argument("--out", default="scene.png")
+    p.add_argument("--width", type=int, default=960)
+    p.add_argument("--height", type=int, default=720)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    if a.task not in envs.TASKS:
+        print(f"render: unknown task {a.task!r}; choose from {', '.join(envs.TASKS)}", file=sys.stderr)
+        return 2
+    if a.width <= 0 or a.height <= 0:
+        print("render: --width and --height must be positive", file=sys.stderr)
+        return 2
+    import imageio.v3 as iio
+
+    iio.imwrite(a.out, render_task(a.task, a.width, a.height, a.seed))
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
