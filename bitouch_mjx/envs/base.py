@@ -123,8 +123,10 @@ class BiTouchEnv(Env):
         raise NotImplementedError
 
     def perturb(self, data: mjx.Data, info: dict) -> tuple:
-        """External forces before a physics step; default none."""
+        """External forces (data.xfrc_applied) for the first `perturb_substeps` substeps; default none."""
         return data, info
+
+    perturb_substeps = 0
 
     # --- brax Env API -----------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
@@ -152,8 +154,13 @@ class BiTouchEnv(Env):
         info["rng"], _ = jax.random.split(info["rng"])
         model = self._model(info["object"])
         target = self.controller.integrate(info["target"], action)
+        ctrl = self.controller.servo_targets(target)
         data, info = self.perturb(state.pipeline_state, info)
-        data = physics_steps(model, data, self.controller.servo_targets(target), self.n_substeps)
+        k = self.perturb_substeps
+        if k:  # the perturbation force acts for the first k substeps only
+            data = physics_steps(model, data, ctrl, k)
+            data = data.replace(xfrc_applied=jnp.zeros_like(data.xfrc_applied))
+        data = physics_steps(model, data, ctrl, self.n_substeps - k)
         info["target"] = target
         unstable = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
                      & (jnp.max(jnp.abs(data.qvel)) < self.config.max_qvel))

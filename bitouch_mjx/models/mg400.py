@@ -86,7 +86,6 @@ def dobot_joint_angles(serial):
     return jnp.stack([serial[..., 0], j2, j2 + serial[..., 2], serial[..., 4]], axis=-1)
 
 
-SKIN_RADIUS_M = 0.020
 # The TacTip hangs from the flange on a right-angle mount so that its axis is horizontal and points along
 # the tool's x axis. These are the offsets of the skin hemisphere's centre and of the TCP (skin apex) from
 # the flange centre, in the tool frame (flange frame yawed by r).

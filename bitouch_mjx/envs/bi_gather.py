@@ -1,0 +1,177 @@
+"""Bi-gather: each arm pushes one cube toward the other until they are closer than ε (paper Sec. III-C-3,
+Eqs. 3-4), with the goal-update mechanism (GUM) and random perturbation forces."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+
+from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
+from bitouch_mjx.envs.geometry import cosine_distance, nearest_face_angle, wrap_angle
+from bitouch_mjx.models.scene import ObjectSpec
+
+
+def default_config() -> ml_collections.ConfigDict:
+    c = common_config("bi_gather")
+    c.cube_size_m = (0.06, 0.06, 0.10)  # original
+    c.cube_mass_kg = 0.4  # original
+    c.x_range_m = (0.05, 0.20)  # paper: x_i ∈ (-1)^i [50, 200] mm
+    c.y_range_m = (0.0, 0.10)  # paper: y_i ∈ (-1)^i [0, 100] mm
+    c.success_distance_m = 0.09  # paper: ε = 90 mm
+    c.use_gum = True
+    c.gum_points = 10  # paper: n = 10 (tried 5, 10, 20)
+    c.gum_interval = 75  # paper: h = 75 steps (tried 25, 50, 75, 100)
+    c.gum_line = "objects"  # objects | tcps: the paper's curriculum trains on objects, then tcps
+    c.perturbation_count = (0, 6)  # per episode, drawn uniformly (inclusive)
+    c.perturbation_force_n = (1.0, 5.0)  # paper: U(1, 5) N on an object's centre
+    c.perturbation_duration_s = c.sim_dt  # one physics step, as PyBullet applies an external force
+    c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
+        gather=1.0,  # w1: distance between the two cubes, per m
+        tip_alignment=1.0,  # w2: each sensor normal to its cube's face, Σ S(θei, θoi)
+        contact_point=1.0,  # w3: each TCP at its cube's desired contact point, per m
+        subgoal=1.0,  # w4 (GUM): each cube to its subgoal on the target line, per m
+        line_alignment=1.0,  # w5 (GUM): each cube's face along the target line, Σ S(θoi, θc)
+        success=0.0,  # bonus on success
+    )))
+    return c
+
+
+def bi_gather_reward(p_o, th_o, p_e, th_e, p_ctrl, scales):
+    """Eq. (3): R = -w1‖p_o1 - p_o2‖ - w2 Σ S(θei, θoi) - w3 Σ ‖p_ctrl_oi - p_ei‖.
+    p_o, p_e, p_ctrl: (2, 2); th_o (face angles), th_e: (2,). Returns (reward, terms before scaling)."""
+    terms = dict(
+        gather=-jnp.linalg.norm(p_o[0] - p_o[1]),
+        tip_alignment=-jnp.sum(cosine_distance(th_e, th_o)),
+        contact_point=-jnp.sum(jnp.linalg.norm(p_ctrl - p_e, axis=-1)),
+    )
+    return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+def bi_gather_gum_reward(p_o, th_o, p_g, th_line, scales):
+    """Eq. (4)'s extra GUM terms: - w4 Σ ‖p_gi - p_oi‖ - w5 Σ S(θoi, θ_line_i), θ_line_i the target line's
+    direction as seen by cube i (cube 2 moves the opposite way). Returns (reward, terms before scaling)."""
+    terms = dict(
+        subgoal=-jnp.sum(jnp.linalg.norm(p_g - p_o, axis=-1)),
+        line_alignment=-jnp.sum(cosine_distance(th_o, th_line)),
+    )
+    return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+def gum_points(a, b, n: int):
+    """n points at equal spacing on the target line from a to b, endpoints excluded: a + k/(n+1)(b - a)."""
+    t = jnp.arange(1, n + 1) / (n + 1)
+    return a + t[:, None] * (b - a)
+
+
+def gum_subgoals(points, p_o):
+    """Each cube's subgoal: the line point nearest to it among those still ahead of it (toward the other
+    cube); the last point ahead is kept once a cube has passed them all."""
+    a, b = points[0], points[-1]
+    d = (b - a) / jnp.maximum(jnp.linalg.norm(b - a), 1e-9)
+    s_pts = (points - a) @ d  # arc position of each point along the line
+    s_o = (p_o - a) @ d  # and of each cube
+    dist = jnp.linalg.norm(points[None] - p_o[:, None], axis=-1)  # (2, n)
+    ahead = jnp.stack([s_pts > s_o[0], s_pts < s_o[1]])
+    fallback = jnp.stack([jnp.full_like(dist[0], jnp.inf).at[-1].set(0.0),
+                          jnp.full_like(dist[1], jnp.inf).at[0].set(0.0)])
+    score = jnp.where(ahead, dist, jnp.where(jnp.any(ahead, axis=1, keepdims=True), jnp.inf, fallback))
+    return points[jnp.argmin(score, axis=1)]
+
+
+class BiGather(BiTouchEnv):
+    task = "bi_gather"
+    eval_metrics = ("success", "steps_to_success", "perturbations")
+
+    def scene_objects(self):
+        c = self.config
+        half = tuple(s / 2 for s in c.cube_size_m)
+        z = c.table_height_m + half[2]
+        return [ObjectSpec("cube1", "box", half, (-0.1, -0.05, z), c.cube_mass_kg, (0.9, 0.3, 0.3, 1.0)),
+                ObjectSpec("cube2", "box", half, (0.1, 0.05, z), c.cube_mass_kg, (0.3, 0.8, 0.3, 1.0))]
+
+    def reset_task(self, rng, obj):
+        c = self.config
+        k_xy, k_n, k_t, k_f, k_dir, k_obj = jax.random.split(rng, 6)
+        u = jax.random.uniform(k_xy, (2, 2))
+        x = c.x_range_m[0] + u[:, 0] * (c.x_range_m[1] - c.x_range_m[0])
+        y = c.y_range_m[0] + u[:, 1] * (c.y_range_m[1] - c.y_range_m[0])
+        sign = jnp.array([-1.0, 1.0])  # (-1)^i for i = 1, 2
+        p_o = jnp.stack([sign * x, sign * y], -1)
+        half = obj.size[:, 2]
+        pose = jnp.concatenate([p_o, half[:, None], jnp.tile(jnp.array([1.0, 0, 0, 0]), (2, 1))], -1)
+        rest = jnp.asarray(self.rest_tcp_task)
+        # Each sensor starts just behind its cube's outer face, pointing at the other cube along x.
+        tcp_x = p_o[:, 0] + sign * (obj.size[:, 0] + 0.003)
+        target = rest.at[:, 0].set(tcp_x).at[:, 1].set(p_o[:, 1])
+        n_max = c.perturbation_count[1]
+        count = jax.random.randint(k_n, (), c.perturbation_count[0], c.perturbation_count[1] + 1)
+        steps = jax.random.randint(k_t, (max(n_max, 1),), 1, c.episode_length)
+        steps = jnp.where(jnp.arange(max(n_max, 1)) < count, steps, -1)
+        force = jax.random.uniform(k_f, (max(n_max, 1),), minval=c.perturbation_force_n[0],
+                                   maxval=c.perturbation_force_n[1])
+        direction = jax.random.uniform(k_dir, (max(n_max, 1),), minval=-jnp.pi, maxval=jnp.pi)
+        which = jax.random.randint(k_obj, (max(n_max, 1),), 0, 2)
+        line = self._line(p_o, rest[:, :2].at[:, 0].set(tcp_x).at[:, 1].set(p_o[:, 1]))
+        info = dict(t=jnp.zeros((), jnp.int32), gum=gum_points(line[0], line[1], c.gum_points),
+                    perturb_step=steps, perturb_force=force, perturb_dir=direction, perturb_obj=which,
+                    perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0))
+        return pose, target, info
+
+    def _line(self, p_o, p_tcp):
+        """The GUM target line's end points: through the cube centres or through the TCPs."""
+        return p_o if self.config.gum_line == "objects" else p_tcp
+
+    def goal_obs(self, info):
+        # The policy sees the target line as the real robot can: its two end points are TCP-observable
+        # under the tcps line source; with the objects source they are the training-time privilege.
+        return jnp.concatenate([info["gum"][0], info["gum"][-1]])
+
+    # A force acts on one cube for perturbation_duration_s at the sampled steps.
+    def perturb(self, data, info):
+        active = info["perturb_step"] == info["t"]
+        force = jnp.sum(jnp.where(active, info["perturb_force"], 0.0))
+        ang = jnp.sum(jnp.where(active, info["perturb_dir"], 0.0))
+        obj = jnp.sum(jnp.where(active, info["perturb_obj"], 0))
+        f = jnp.array([jnp.cos(ang), jnp.sin(ang), 0.0]) * force
+        xfrc = jnp.zeros_like(data.xfrc_applied)
+        xfrc = xfrc.at[jnp.asarray(self._obj_bodies)[obj], :3].set(f)
+        info = dict(info, perturbations=info["perturbations"] + jnp.any(active))
+        return data.replace(xfrc_applied=xfrc), info
+
+    @property
+    def perturb_substeps(self) -> int:
+        return max(1, int(round(self.config.perturbation_duration_s / self.config.sim_dt)))
+
+    def task_step(self, data, info, tcp):
+        c = self.config
+        objs = self.object_poses(data)
+        p_o = objs[:, :2]
+        push_dir = jnp.asarray(self.rest_tcp_task)[:, 3]
+        th_o = nearest_face_angle(objs[:, 3], push_dir)  # cube faces facing each sensor
+        towards = p_o[::-1] - p_o
+        towards = towards / jnp.maximum(jnp.linalg.norm(towards, axis=-1, keepdims=True), 1e-9)
+        p_ctrl = p_o - (info["object"].size[:, 0])[:, None] * towards  # back face centre, on the line
+        reward, terms = bi_gather_reward(p_o, th_o, tcp[:, :2], tcp[:, 3], p_ctrl, c.reward_config.scales)
+        # GUM: rebuild the target line every gum_interval steps, then pull each cube to its subgoal.
+        t = info["t"] + 1
+        line = self._line(p_o, tcp[:, :2])
+        rebuild = (t % c.gum_interval) == 0
+        gum = jnp.where(rebuild, gum_points(line[0], line[1], c.gum_points), info["gum"])
+        th_c = jnp.arctan2(gum[-1, 1] - gum[0, 1], gum[-1, 0] - gum[0, 0])
+        th_line = jnp.stack([th_c, th_c + jnp.pi])
+        gum_r, gum_terms = bi_gather_gum_reward(p_o, nearest_face_angle(objs[:, 3], th_line), gum_subgoals(gum, p_o),
+                                                th_line, c.reward_config.scales)
+        if c.use_gum:
+            reward = reward + gum_r
+        distance = jnp.linalg.norm(p_o[0] - p_o[1])
+        success = distance < c.success_distance_m
+        reward = reward + c.reward_config.scales.success * success
+        fell = jnp.any(objs[:, 2] < -0.05)
+        done = success | fell
+        success_step = jnp.where((info["success_step"] < 0) & success, t.astype(jnp.float32), info["success_step"])
+        info = dict(info, t=t, gum=gum, success_step=success_step)
+        metrics = dict(terms, **gum_terms)
+        metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
+                       steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
+                       perturbations=info["perturbations"], line_angle_deg=jnp.rad2deg(wrap_angle(th_c)))
+        return reward, done, metrics, info

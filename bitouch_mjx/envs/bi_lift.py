@@ -1,0 +1,104 @@
+"""Bi-lift (the paper's preliminary task): the two sensors squeeze an object from either side while rising
+at a constant speed, and must carry it up through a ladder of goals (REFERENCE §4)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+
+from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
+from bitouch_mjx.envs.bi_reorient import contact_points, tip_targets
+from bitouch_mjx.envs.geometry import cosine_distance
+from bitouch_mjx.models.scene import ObjectSpec
+
+
+def default_config() -> ml_collections.ConfigDict:
+    c = common_config("bi_lift")
+    c.episode_length = 400  # 180 mm at 5 mm/s is 360 steps
+    c.object_length_m = (0.05, 0.14)  # original, between the two sensors
+    c.object_section_m = 0.05  # depth and height
+    c.object_mass_kg = 0.05  # original
+    c.lift_speed_mps = 0.005  # constant upward TCP speed (original)
+    c.n_goals = 11  # original: 11 goals ...
+    c.goal_spacing_m = 0.018  # ... 18 mm apart upward, the first at the start height
+    c.goal_tolerance_m = 0.009  # half the spacing
+    c.desired_indentation_m = 0.004
+    c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
+        height=1.0,  # object centre to the current goal, per m
+        tip_alignment=1.0,  # each sensor normal to the object's end face, Σ S
+        contact_point=1.0,  # each TCP at its desired contact point, per m
+        goal=0.0,  # bonus per goal reached
+    )))
+    return c
+
+
+def bi_lift_reward(p_goal, p_obj, th_e, th_e_target, p_ctrl, p_e, scales):
+    """R = -w1‖p_goal - p_obj‖ - w2 Σ S(θei, θei*) - w3 Σ ‖p_ctrl_i - p_ei‖ (all weights 1 in the original).
+    Returns (reward, terms before scaling)."""
+    terms = dict(
+        height=-jnp.linalg.norm(p_goal - p_obj),
+        tip_alignment=-jnp.sum(cosine_distance(th_e, th_e_target)),
+        contact_point=-jnp.sum(jnp.linalg.norm(p_ctrl - p_e, axis=-1)),
+    )
+    return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+class BiLift(BiTouchEnv):
+    task = "bi_lift"
+    eval_metrics = ("goal_reached", "goals_reached", "height_mm")
+
+    def __init__(self, config):
+        super().__init__(config)
+        cfg = self.controller.cfg
+        import dataclasses
+
+        self.controller.cfg = dataclasses.replace(cfg, constant_velocity_mps=(0.0, 0.0, config.lift_speed_mps))
+
+    def scene_objects(self):
+        c = self.config
+        s = c.object_section_m / 2
+        return [ObjectSpec("object", "box", (s, max(c.object_length_m) / 2, s), (0.0, 0.0, c.table_height_m + s),
+                           c.object_mass_kg, rgba=(0.6, 0.3, 0.8, 1.0))]
+
+    def sample_objects(self, rng):
+        c = self.config
+        length = jax.random.uniform(rng, (), minval=c.object_length_m[0], maxval=c.object_length_m[1])
+        s = c.object_section_m / 2
+        return ObjectParams(jnp.array([[s, length / 2, s]]), jnp.array([c.object_mass_kg]))
+
+    def reset_task(self, rng, obj):
+        c = self.config
+        half = obj.size[0]
+        pose = jnp.array([[0.0, 0.0, half[2], 1.0, 0.0, 0.0, 0.0]])
+        target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-half[1], half[1]]))
+        target = target.at[:, 2].set(half[2])
+        return pose, target, dict(goal_index=jnp.zeros((), jnp.int32), z0=half[2])
+
+    def goal_height(self, info):
+        i = jnp.minimum(info["goal_index"], self.config.n_goals - 1)
+        return info["z0"] + self.config.goal_spacing_m * i
+
+    def goal_obs(self, info):
+        return jnp.array([self.goal_height(info), info["goal_index"] / self.config.n_goals])
+
+    def task_step(self, data, info, tcp):
+        c = self.config
+        obj = self.object_poses(data)[0]
+        p_obj = obj[:3]
+        z_goal = self.goal_height(info)
+        p_goal = jnp.array([0.0, 0.0, z_goal])
+        length = info["object"].size[0, 1] * 2
+        p_ctrl = contact_points(obj[:2], obj[3], length, c.desired_indentation_m)
+        reward, terms = bi_lift_reward(p_goal, p_obj, tcp[:, 3], tip_targets(obj[3]), p_ctrl, tcp[:, :2],
+                                       c.reward_config.scales)
+        reached = jnp.abs(p_obj[2] - z_goal) < c.goal_tolerance_m
+        goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
+        success = goal_index >= c.n_goals
+        reward = reward + c.reward_config.scales.goal * reached
+        dropped = (p_obj[2] < info["z0"] - 0.02) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
+        done = success | dropped
+        info = dict(info, goal_index=goal_index)
+        metrics = dict(terms)
+        metrics.update(goal_reached=success.astype(jnp.float32), goals_reached=goal_index.astype(jnp.float32),
+                       height_mm=(p_obj[2] - info["z0"]) * 1000.0)
+        return reward, done, metrics, info

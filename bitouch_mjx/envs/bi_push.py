@@ -1,0 +1,139 @@
+"""Bi-push: two arms push a long bar together along a goal path (paper Sec. III-C-1, Eq. 1).
+
+The path is y = k x (linear) or y = a sin(x / 50 mm) (sinusoidal) in the task frame; the bar starts on
+the path at its first x and is pushed along +x through a sequence of goals on the path."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
+from bitouch_mjx.envs.geometry import cosine_distance, nearest_face_angle
+from bitouch_mjx.models.scene import ObjectSpec
+
+
+def default_config() -> ml_collections.ConfigDict:
+    c = common_config("bi_push")
+    c.episode_length = 400  # 300 mm of path at up to 10 mm/s, with room to steer
+    c.bar_size_m = (0.06, 0.40, 0.06)  # original: depth (along the push), length, height
+    c.bar_mass_kg = (0.4, 0.8)  # original: U(0.4, 0.8)
+    c.path_types = ("linear", "sinusoidal")  # each episode draws one
+    c.linear_slope = (-0.28, 0.28)  # paper: y = k x, k in this range
+    c.sine_amplitude_m = (-0.020, 0.020)  # paper: y = a sin(x / 50 mm)
+    c.sine_period_m = 0.050  # the paper's 50 mm (x / 50 in mm)
+    c.path_x_m = (-0.28, 0.05)  # paper: x ∈ [-280, 50] mm; the bar starts at the first x
+    c.n_goals = 12  # original: 12 goals ...
+    c.goal_spacing_m = 0.025  # ... 25 mm apart along x
+    c.goal_tolerance_m = 0.025  # a goal counts as reached within this distance
+    c.max_path_error_m = 0.10  # further from the path than this ends the episode
+    c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
+        position=2.0,  # w1: bar centre to the current goal, per m
+        orientation=1.0,  # w2: bar yaw to the goal's path tangent, S(θg, θo)
+        tip_alignment=1.0,  # w3: each sensor normal to the bar's back face, Σ S(θei, θo)
+        goal=0.0,  # bonus per goal reached
+    )))
+    return c
+
+
+def bi_push_reward(p_goal, p_obj, th_goal, th_obj, th_e, scales):
+    """Eq. (1): R = -w1‖p_goal - p_obj‖ - w2 S(θ_goal, θ_obj) - w3 Σ_i S(θ_ei, θ_obj).
+    Returns (reward, {term: value}) with terms before scaling."""
+    terms = dict(
+        position=-jnp.linalg.norm(p_goal - p_obj),
+        orientation=-cosine_distance(th_goal, th_obj),
+        tip_alignment=-jnp.sum(cosine_distance(th_e, th_obj)),
+    )
+    return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+def path_y(x, kind, param, period):
+    """The goal path y(x): kind 0 linear (param = slope k), 1 sinusoidal (param = amplitude a)."""
+    return jnp.where(kind == 0, param * x, param * jnp.sin(x / period))
+
+
+def path_angle(x, kind, param, period):
+    """Direction of the path's tangent at x, an angle (atan2 of the tangent, not the slope itself)."""
+    dydx = jnp.where(kind == 0, param, param / period * jnp.cos(x / period))
+    return jnp.arctan2(dydx, 1.0)
+
+
+def distance_to_path(p, kind, param, period, x_range, n: int = 256):
+    """Distance (m) from point p (2,) to the path, by dense sampling of the path over x_range."""
+    xs = jnp.linspace(x_range[0], x_range[1], n)
+    pts = jnp.stack([xs, path_y(xs, kind, param, period)], -1)
+    return jnp.min(jnp.linalg.norm(pts - p, axis=-1))
+
+
+class BiPush(BiTouchEnv):
+    task = "bi_push"
+    eval_metrics = ("trajectory_error_mm", "goals_reached", "success")
+
+    def scene_objects(self):
+        c = self.config
+        sx, sy, sz = c.bar_size_m
+        return [ObjectSpec("bar", "box", (sx / 2, sy / 2, sz / 2), (0.0, 0.0, c.table_height_m + sz / 2),
+                           float(np.mean(c.bar_mass_kg)), rgba=(0.9, 0.6, 0.2, 1.0))]
+
+    def sample_objects(self, rng):
+        c = self.config
+        size = jnp.asarray(c.bar_size_m)[None] / 2
+        return ObjectParams(size, jax.random.uniform(rng, (1,), minval=c.bar_mass_kg[0], maxval=c.bar_mass_kg[1]))
+
+    def goals(self, info):
+        """(n_goals, 2) goal positions on the path and (n_goals,) tangent angles."""
+        c = self.config
+        xs = c.path_x_m[0] + c.goal_spacing_m * jnp.arange(1, c.n_goals + 1)
+        ys = path_y(xs, info["path_kind"], info["path_param"], c.sine_period_m)
+        return jnp.stack([xs, ys], -1), path_angle(xs, info["path_kind"], info["path_param"], c.sine_period_m)
+
+    def reset_task(self, rng, obj):
+        c = self.config
+        k_kind, k_param = jax.random.split(rng)
+        kinds = jnp.array([{"linear": 0, "sinusoidal": 1}[t] for t in c.path_types])
+        kind = kinds[jax.random.randint(k_kind, (), 0, len(kinds))]
+        slope = jax.random.uniform(k_param, (), minval=c.linear_slope[0], maxval=c.linear_slope[1])
+        amp = jax.random.uniform(k_param, (), minval=c.sine_amplitude_m[0], maxval=c.sine_amplitude_m[1])
+        param = jnp.where(kind == 0, slope, amp)
+        x0 = c.path_x_m[0]
+        y0 = path_y(x0, kind, param, c.sine_period_m)
+        yaw0 = path_angle(x0, kind, param, c.sine_period_m)
+        half = obj.size[0]
+        pose = jnp.array([x0, y0, half[2], jnp.cos(yaw0 / 2), 0.0, 0.0, jnp.sin(yaw0 / 2)])[None]
+        # Sensors start just behind the bar's back face, normal to it, at the rest lateral offsets.
+        rest = jnp.asarray(self.rest_tcp_task)
+        back = jnp.array([jnp.cos(yaw0), jnp.sin(yaw0)])
+        side = jnp.array([-jnp.sin(yaw0), jnp.cos(yaw0)])
+        offs = rest[:, 1] - rest[:, 1].mean()
+        tcp_xy = jnp.array([x0, y0]) - (half[0] + 0.002) * back + offs[:, None] * side
+        target = rest.at[:, :2].set(tcp_xy).at[:, 3].set(yaw0)
+        info = dict(path_kind=kind, path_param=param, goal_index=jnp.zeros((), jnp.int32))
+        return pose, target, info
+
+    def goal_obs(self, info):
+        p, th = self.goals(info)
+        i = jnp.minimum(info["goal_index"], self.config.n_goals - 1)
+        return jnp.array([p[i, 0], p[i, 1], jnp.cos(th[i]), jnp.sin(th[i])])
+
+    def task_step(self, data, info, tcp):
+        c = self.config
+        obj = self.object_poses(data)[0]
+        p_obj = obj[:2]
+        goals_p, goals_th = self.goals(info)
+        i = jnp.minimum(info["goal_index"], c.n_goals - 1)
+        # The bar is symmetric under half turns: measure its yaw as the face normal nearest the push.
+        th_obj = nearest_face_angle(obj[3], goals_th[i], faces=2)
+        reward, terms = bi_push_reward(goals_p[i], p_obj, goals_th[i], th_obj, tcp[:, 3], c.reward_config.scales)
+        reached = jnp.linalg.norm(goals_p[i] - p_obj) < c.goal_tolerance_m
+        goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
+        success = goal_index >= c.n_goals
+        error = distance_to_path(p_obj, info["path_kind"], info["path_param"], c.sine_period_m,
+                                 (c.path_x_m[0], c.path_x_m[1] + 0.05))
+        reward = reward + c.reward_config.scales.goal * reached
+        done = success | (error > c.max_path_error_m) | (obj[2] < -0.05)
+        info = dict(info, goal_index=goal_index)
+        metrics = dict(terms)
+        metrics.update(trajectory_error_mm=error * 1000.0, goals_reached=goal_index.astype(jnp.float32),
+                       success=success.astype(jnp.float32))
+        return reward, done, metrics, info
