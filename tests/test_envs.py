@@ -1,0 +1,291 @@
+"""The four tasks as batched MJX envs (issue 4). Each task compiles one wrapped reset and one wrapped step
+(the training path: episode + full auto-reset wrappers, batch of 4), shared by every test of that task."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bitouch_mjx import envs
+from bitouch_mjx.envs import bi_gather, bi_lift, bi_push, bi_reorient
+from bitouch_mjx.envs.wrappers import wrap_for_training
+
+N = 4
+EPISODE = 25  # short episodes so that "done after the episode length" is seen within the test
+ACTION_SIZES = {"bi_push": 4, "bi_reorient": 6, "bi_gather": 4, "bi_lift": 2}
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(task):
+    env = envs.make(task, image_size=32)
+    wrapped = wrap_for_training(env, episode_length=EPISODE)
+    return env, jax.jit(wrapped.reset), jax.jit(wrapped.step)
+
+
+def rollout(task, actions, state=None, seed=0):
+    env, reset, step = compiled(task)
+    if state is None:
+        state = reset(jax.random.split(jax.random.PRNGKey(seed), N))
+    for a in actions:
+        state = step(state, jnp.broadcast_to(jnp.asarray(a, jnp.float32), (N, env.action_size)))
+    return state
+
+
+def finite(tree):
+    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating))
+
+
+@pytest.mark.parametrize("task", envs.TASKS)
+def test_random_rollout_shapes_and_episode_end(task):
+    env, reset, step = compiled(task)
+    assert env.action_size == ACTION_SIZES[task]
+    state = reset(jax.random.split(jax.random.PRNGKey(1), N))
+    s = env.config.image_size
+    assert state.obs["tactile"].shape == (N, 2, s, s)
+    assert state.obs["proprio"].shape == (N,) + env.observation_size["proprio"]
+    assert state.obs["privileged"].shape == (N,) + env.observation_size["privileged"]
+    rng = jax.random.PRNGKey(2)
+    ended = np.zeros(N, bool)
+    for t in range(EPISODE):
+        rng, k = jax.random.split(rng)
+        state = step(state, jax.random.uniform(k, (N, env.action_size), minval=-1, maxval=1))
+        assert finite(state.obs) and finite(state.reward), f"non-finite at step {t}"
+        ended |= np.asarray(state.done) > 0
+        if t < EPISODE - 1:
+            # Before the limit an episode ends only by the task's own termination.
+            assert np.all(np.asarray(state.info["steps"])[~ended] == t + 1)
+    assert ended.all(), "every world is done once the episode length is reached"
+    tactile = np.asarray(state.obs["tactile"])
+    assert tactile.min() >= 0.0 and tactile.max() <= 1.0
+    assert np.asarray(state.metrics["unstable"]).sum() == 0
+
+
+def test_make_rejects_unknown_task_and_key():
+    with pytest.raises(ValueError, match="unknown task"):
+        envs.make("bi_juggle")
+    with pytest.raises(KeyError, match="no config key"):
+        envs.make("bi_push", not_a_key=1)
+
+
+# --- reward functions against hand-computed values ------------------------------------------------
+def test_bi_push_reward_terms():
+    scales = dict(position=2.0, orientation=1.0, tip_alignment=1.0)
+    # Bar 3-4-5 away from the goal, turned 60° off the goal tangent; one sensor aligned, one 90° off.
+    r, t = bi_push.bi_push_reward(jnp.array([0.03, 0.04]), jnp.zeros(2), 0.0, np.pi / 3,
+                                  jnp.array([np.pi / 3, np.pi / 3 + np.pi / 2]), scales)
+    assert t["position"] == pytest.approx(-0.05, abs=1e-6)
+    assert t["orientation"] == pytest.approx(-(1 - 0.5), abs=1e-6)
+    assert t["tip_alignment"] == pytest.approx(-1.0, abs=1e-6)
+    assert r == pytest.approx(2 * -0.05 - 0.5 - 1.0, abs=1e-6)
+    # At the goal, aligned: zero, the maximum.
+    r0, _ = bi_push.bi_push_reward(jnp.zeros(2), jnp.zeros(2), 0.3, 0.3, jnp.array([0.3, 0.3]), scales)
+    assert r0 == pytest.approx(0.0, abs=1e-6) and r < r0
+
+
+def test_bi_reorient_reward_terms():
+    scales = dict(position=2.0, orientation=1.0, tip_alignment=2.0, contact_point=3.0, over_squeeze=1.0)
+    th = np.pi / 6
+    tips = bi_reorient.tip_targets(th)
+    assert np.allclose(tips, [th + np.pi / 2, th - np.pi / 2])
+    ctrl = bi_reorient.contact_points(jnp.zeros(2), 0.0, 0.10, 0.005)
+    assert np.allclose(ctrl, [[0, -0.045], [0, 0.045]], atol=1e-7)  # end faces pressed in by 5 mm
+    r, t = bi_reorient.bi_reorient_reward(
+        jnp.zeros(2), jnp.array([0.006, 0.008]), np.pi / 2, 0.0, jnp.array([th + np.pi / 2, th - np.pi]), tips,
+        ctrl, ctrl + jnp.array([[0.0, 0.01], [0.0, 0.0]]), jnp.array([0.010, 0.002]), 0.008, scales)
+    assert t["position"] == pytest.approx(-0.010, abs=1e-6)
+    assert t["orientation"] == pytest.approx(-1.0, abs=1e-6)  # 90° to go: S = 1
+    assert t["tip_alignment"] == pytest.approx(-(0.0 + 1.0), abs=1e-5)  # second sensor 90° off
+    assert t["contact_point"] == pytest.approx(-0.01, abs=1e-6)
+    assert t["over_squeeze"] == pytest.approx(-2.0, abs=1e-4)  # 2 mm beyond the 8 mm limit
+    assert r == pytest.approx(2 * -0.01 - 1.0 - 2 * 1.0 - 3 * 0.01 - 2.0, abs=1e-4)
+
+
+def test_bi_gather_rewards_and_gum_geometry():
+    scales = dict(gather=1.0, tip_alignment=1.0, contact_point=1.0, subgoal=1.0, line_alignment=1.0)
+    p_o = jnp.array([[-0.1, 0.0], [0.1, 0.0]])
+    r, t = bi_gather.bi_gather_reward(p_o, jnp.array([0.0, np.pi]), jnp.array([[-0.14, 0.0], [0.13, 0.0]]),
+                                      jnp.array([0.0, np.pi / 2]), jnp.array([[-0.13, 0.0], [0.13, 0.0]]), scales)
+    assert t["gather"] == pytest.approx(-0.2, abs=1e-6)
+    assert t["tip_alignment"] == pytest.approx(-1.0, abs=1e-6)  # sensor 2 is 90° off its cube's face
+    assert t["contact_point"] == pytest.approx(-0.01, abs=1e-6)
+    # GUM: n equally spaced interior points on the line; each cube's subgoal is the nearest one ahead.
+    a, b = jnp.array([-0.1, -0.05]), jnp.array([0.1, 0.05])
+    pts = bi_gather.gum_points(a, b, 10)
+    gaps = np.linalg.norm(np.diff(np.asarray(pts), axis=0), axis=1)
+    assert np.allclose(gaps, np.linalg.norm(b - a) / 11, atol=1e-7)
+    cross = np.cross(np.asarray(pts - a), np.asarray(b - a))
+    assert np.allclose(cross, 0.0, atol=1e-9)  # on the line through a and b
+    goals = bi_gather.gum_subgoals(pts, jnp.stack([a, b]))
+    assert np.allclose(goals, [pts[0], pts[-1]], atol=1e-7)
+    th_c = np.arctan2(0.1, 0.2)  # the line's angle: atan2 of its direction, not its slope
+    r2, t2 = bi_gather.bi_gather_gum_reward(jnp.stack([a, b]), jnp.array([th_c, th_c + np.pi]), goals,
+                                            jnp.array([th_c, th_c + np.pi]), scales)
+    assert t2["subgoal"] == pytest.approx(-2 * np.linalg.norm(b - a) / 11, abs=1e-6)
+    assert t2["line_alignment"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_bi_lift_reward_terms():
+    scales = dict(height=1.0, tip_alignment=1.0, contact_point=1.0)
+    ctrl = jnp.array([[0.0, -0.03], [0.0, 0.03]])
+    r, t = bi_lift.bi_lift_reward(jnp.array([0.0, 0.0, 0.05]), jnp.array([0.0, 0.0, 0.02]),
+                                  jnp.array([np.pi / 2, -np.pi / 2]), bi_reorient.tip_targets(0.0), ctrl, ctrl, scales)
+    assert t["height"] == pytest.approx(-0.03, abs=1e-6)
+    assert t["tip_alignment"] == pytest.approx(0.0, abs=1e-6)
+    assert r == pytest.approx(-0.03, abs=1e-6)
+
+
+# --- task mechanics --------------------------------------------------------------------------------
+def with_object_pose(env, state, k, xy, yaw):
+    """A copy of world k's state with object 0 moved (kinematically) to task-frame xy and yaw."""
+    d = jax.tree.map(lambda x: x[k], state.pipeline_state)
+    adr = int(env._obj_qpos[0])
+    q = d.qpos.at[adr:adr + 2].set(jnp.asarray(xy) + jnp.asarray(env._origin[:2]))
+    q = q.at[adr + 3:adr + 7].set(jnp.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]))
+    return d.replace(qpos=q)
+
+
+def info_of(state, k):
+    return jax.tree.map(lambda x: x[k], {key: v for key, v in state.info.items()
+                                          if key not in ("steps", "truncation", "episode_done", "episode_metrics")})
+
+
+def test_bi_push_path_ranges_and_goal_advance():
+    env, reset, _ = compiled("bi_push")
+    c = env.config
+    state = reset(jax.random.split(jax.random.PRNGKey(3), 64))
+    kind, param = np.asarray(state.info["path_kind"]), np.asarray(state.info["path_param"])
+    assert set(kind.tolist()) == {0, 1}
+    assert np.all(np.abs(param[kind == 0]) <= 0.28) and np.all(np.abs(param[kind == 1]) <= 0.020)
+    info = info_of(state, 0)
+    goals, _ = env.goals(info)
+    assert np.all(np.asarray(goals[:, 0]) >= c.path_x_m[0]) and np.all(np.asarray(goals[:, 0]) <= c.path_x_m[1])
+    assert np.allclose(np.diff(np.asarray(goals[:, 0])), c.goal_spacing_m, atol=1e-6)
+    task_step = jax.jit(env.task_step)
+    tcp = jnp.asarray(env.rest_tcp_task)
+    idx = []
+    for j in range(3):  # put the bar on goal j: the index moves on to j + 1
+        d = with_object_pose(env, state, 0, goals[j], 0.0)
+        _, _, m, info = task_step(d, info, tcp)
+        idx.append(int(info["goal_index"]))
+    assert idx == [1, 2, 3]
+    assert float(m["goals_reached"]) == 3
+
+
+def test_bi_push_scripted_push_moves_bar_forward():
+    env, reset, _ = compiled("bi_push")
+    state = reset(jax.random.split(jax.random.PRNGKey(4), N))
+    goal = jax.vmap(lambda i: env.goals(i)[0][0])(state.info)
+    p0 = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
+    state = rollout("bi_push", [[1.0, 0.0, 1.0, 0.0]] * 20, state)
+    p1 = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
+    dx = p1[:, 0] - p0[:, 0]
+    # 2 s at 10 mm/s is 20 mm of TCP travel; the skins take up a few mm of it before the bar slides.
+    assert np.all(dx > 0.008) and np.all(dx < 0.021), dx
+    # Nearer the first goal (25 mm ahead): the position reward -w1‖p_goal - p_obj‖ went up.
+    d0, d1 = np.linalg.norm(goal - p0, axis=1), np.linalg.norm(goal - p1, axis=1)
+    assert np.all(d1 < d0 - 0.005), (d0, d1)
+    assert np.allclose(np.asarray(state.metrics["position"]), -d1, atol=1e-4)
+
+
+def test_bi_reorient_scripted_rotation_reaches_subgoals_and_success():
+    env, reset, _ = compiled("bi_reorient")
+    c = env.config
+    state = reset(jax.random.split(jax.random.PRNGKey(5), N))
+    info = info_of(state, 0)
+    goal = float(info["goal_angle"])
+    assert np.deg2rad(30) - 1e-6 <= abs(goal) <= np.deg2rad(90) + 1e-6
+    task_step = jax.jit(env.task_step)
+    tcp = jnp.asarray(env.rest_tcp_task)
+    subgoals = []
+    for k in range(1, c.n_subgoals + 1):  # turn the object onto each subgoal in turn
+        d = with_object_pose(env, state, 0, jnp.zeros(2), goal * k / c.n_subgoals)
+        _, done, m, info = task_step(d, info, tcp)
+        subgoals.append(int(info["subgoal"]))
+    assert subgoals == list(range(2, c.n_subgoals + 1)) + [c.n_subgoals]
+    assert float(m["success"]) == 0.0  # at the final angle, but not yet held
+    for _ in range(c.hold_steps - 1):
+        _, done, m, info = task_step(d, info, tcp)
+    assert float(m["success"]) == 1.0 and bool(done)
+    assert float(m["orientation_error_deg"]) < 1e-3 and float(m["translation_error_mm"]) < 1e-3
+
+
+def test_bi_reorient_goal_angles_favour_large():
+    env, reset, _ = compiled("bi_reorient")
+    state = reset(jax.random.split(jax.random.PRNGKey(6), 256))
+    ang = np.rad2deg(np.abs(np.asarray(state.info["goal_angle"])))
+    assert ang.min() >= 30 - 1e-4 and ang.max() <= 90 + 1e-4
+    assert (ang > 60).mean() > 0.6  # bias 2: P(angle > 60°) = 1 - 0.5² = 0.75
+    assert 0.3 < (np.asarray(state.info["goal_angle"]) > 0).mean() < 0.7  # both directions
+
+
+def test_bi_gather_gum_line_and_rebuild():
+    env, reset, _ = compiled("bi_gather")
+    c = env.config
+    state = reset(jax.random.split(jax.random.PRNGKey(7), N))
+    p_o = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state))[:, :, :2]
+    x, y = p_o[..., 0], p_o[..., 1]
+    assert np.all((x[:, 0] <= -0.05 + 1e-6) & (x[:, 0] >= -0.2 - 1e-6) & (x[:, 1] >= 0.05 - 1e-6))
+    assert np.all((y[:, 0] <= 1e-6) & (y[:, 0] >= -0.1 - 1e-6) & (y[:, 1] >= -1e-6) & (y[:, 1] <= 0.1 + 1e-6))
+    gum = np.asarray(state.info["gum"])
+    for k in range(N):  # through both cube centres, n points equally spaced between them
+        a, b = p_o[k]
+        assert np.allclose(np.cross(gum[k] - a, b - a), 0.0, atol=1e-8)
+        assert np.allclose(np.linalg.norm(np.diff(gum[k], axis=0), axis=1), np.linalg.norm(b - a) / 11, atol=1e-6)
+    # Rebuilt only at multiples of h: move the cubes and step task_step through t = h.
+    info = info_of(state, 0)
+    tcp = jnp.asarray(env.rest_tcp_task)
+    d = with_object_pose(env, state, 0, jnp.array([-0.03, 0.02]), 0.0)
+    task_step = jax.jit(env.task_step)
+    info = dict(info, t=jnp.asarray(c.gum_interval - 2, jnp.int32))
+    _, _, _, info1 = task_step(d, info, tcp)
+    assert np.allclose(info1["gum"], info["gum"])  # t = h - 1: unchanged
+    _, _, _, info2 = task_step(d, info1, tcp)
+    new_a = np.array([-0.03, 0.02])
+    assert np.allclose(np.cross(np.asarray(info2["gum"]) - new_a, p_o[0, 1] - new_a), 0.0, atol=1e-8)
+
+
+def test_bi_gather_tcp_line_source():
+    env = envs.make("bi_gather", image_size=32, gum_line="tcps")
+    state = jax.jit(env.reset)(jax.random.PRNGKey(8))
+    tcp = np.asarray(env.task_frame(env.controller.measured_tcp(state.pipeline_state.site_xpos,
+                                                                state.pipeline_state.site_xmat)))[:, :2]
+    gum = np.asarray(state.info["gum"])
+    assert np.allclose(np.cross(gum - tcp[0], tcp[1] - tcp[0]), 0.0, atol=1e-6)
+
+
+def test_bi_gather_perturbation_changes_velocity_by_impulse():
+    from bitouch_mjx.models.sim import physics_steps
+
+    env, reset, _ = compiled("bi_gather")
+    state = reset(jax.random.split(jax.random.PRNGKey(9), N))
+    info = info_of(state, 0)
+    d = jax.tree.map(lambda x: x[0], state.pipeline_state)
+    force = 5.0
+    info = dict(info, t=jnp.asarray(0, jnp.int32), perturb_step=info["perturb_step"].at[0].set(0),
+                perturb_force=info["perturb_force"].at[0].set(force), perturb_dir=info["perturb_dir"].at[0].set(np.pi / 2),
+                perturb_obj=info["perturb_obj"].at[0].set(1))
+    d, info = env.perturb(d, info)
+    model = env._model(info["object"])
+    d1 = jax.jit(physics_steps, static_argnums=3)(model, d, d.ctrl, env.perturb_substeps)
+    dof = int(env._obj_dof[1])
+    dv = float(d1.qvel[dof + 1] - d.qvel[dof + 1])
+    expected = force * env.config.perturbation_duration_s / env.config.cube_mass_kg  # F Δt / m along +y
+    assert dv == pytest.approx(expected, rel=0.10)
+    assert float(info["perturbations"]) == 1.0
+
+
+def test_unstable_world_is_reset_and_counted():
+    env, reset, step = compiled("bi_reorient")
+    state = reset(jax.random.split(jax.random.PRNGKey(10), N))
+    state = rollout("bi_reorient", [np.zeros(6)] * 2, state)
+    bad = state.pipeline_state.replace(qvel=state.pipeline_state.qvel.at[1].set(jnp.nan))
+    state = step(state.replace(pipeline_state=bad), jnp.zeros((N, 6)))
+    assert finite(state.obs) and finite(state.reward) and finite(state.pipeline_state.qpos)
+    assert np.asarray(state.metrics["unstable"]).tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert float(state.done[1]) == 1.0 and float(state.info["episode_metrics"]["unstable"][1]) == 1.0
+    # World 1 starts afresh: its object is back at the centre, the other worlds carry on.
+    obj = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state))
+    assert np.linalg.norm(obj[1, 0, :2]) < 1e-6
+    state = step(state, jnp.zeros((N, 6)))
+    assert np.asarray(state.metrics["unstable"]).sum() == 0 and finite(state.obs)
