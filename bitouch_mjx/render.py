@@ -11,7 +11,7 @@ if not os.environ.get("DISPLAY"):
 import numpy as np  # noqa: E402
 
 
-def scene_camera(lookat=(0.0, 0.0, 0.15), distance=1.1, azimuth=135.0, elevation=-30.0):
+def scene_camera(lookat=(0.0, 0.0, 0.15), distance=0.85, azimuth=150.0, elevation=-32.0):
     import mujoco
 
     cam = mujoco.MjvCamera()

@@ -185,7 +185,10 @@ def test_bi_push_scripted_push_moves_bar_forward():
     # Nearer the first goal (25 mm ahead): the position reward -w1‖p_goal - p_obj‖ went up.
     d0, d1 = np.linalg.norm(goal - p0, axis=1), np.linalg.norm(goal - p1, axis=1)
     assert np.all(d1 < d0 - 0.005), (d0, d1)
-    assert np.allclose(np.asarray(state.metrics["position"]), -d1, atol=1e-4)
+    # Within the 25 mm tolerance of the first goal, so the bar now heads for the second one.
+    assert np.all(np.asarray(state.info["goal_index"]) == 1)
+    goal2 = jax.vmap(lambda i: env.goals(i)[0][1])(state.info)
+    assert np.allclose(np.asarray(state.metrics["position"]), -np.linalg.norm(goal2 - p1, axis=1), atol=1e-4)
 
 
 def test_bi_reorient_scripted_rotation_reaches_subgoals_and_success():

@@ -140,7 +140,9 @@ class BiTouchEnv(Env):
         poses = poses.at[:, :3].add(jnp.asarray(self._origin))
         qpos = qpos.at[self._obj_qpos[:, None] + jnp.arange(7)].set(poses)
         data = data.replace(qpos=qpos, ctrl=self.controller.servo_targets(target))
-        data = mjx.forward(model, data)
+        # Kinematics is all the reset observation needs (poses of sites, bodies, geoms); the first
+        # mjx.step runs the full forward pass. A full mjx.forward here costs a substep and its compile.
+        data = mjx.kinematics(model, data)
         info = dict(rng=rng, target=target, object=obj, unstable=jnp.zeros(()), **task_info)
         tcp = self.task_frame(self.controller.measured_tcp(data.site_xpos, data.site_xmat))
         _, _, metrics, info = self.task_step(data, info, tcp)
@@ -234,7 +236,8 @@ class BiTouchEnv(Env):
         s = self.config.image_size
         if self._renderer is None:
             return jnp.zeros((2, s, s), jnp.float32)
-        return self._renderer(data, geom_size=info["object"].size)
+        rng = info["rng"] if self._renderer.config.randomised else None
+        return self._renderer(data, rng=rng, geom_size=info["object"].size)
 
     def _obs(self, data, info, tcp):
         yaw = tcp[:, 3]

@@ -27,7 +27,7 @@ class ObjectSpec:
     size: tuple = (0.03, 0.03, 0.03)
     pos: tuple = (0.0, 0.0, 0.15)  # world position of the centre (m)
     mass_kg: float = 0.4
-    rgba: tuple = (0.2, 0.5, 0.9, 1.0)
+    rgba: tuple = (0.95, 0.55, 0.15, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
