@@ -23,7 +23,7 @@ from bitouch_mjx.models import controller, layouts, mg400, scene, sim
 DEG = np.pi / 180.0
 TABLE_Z = 0.12  # paper: 120 mm support table
 N_CTRL = 50  # control steps per rollout (5 s at 10 Hz)
-N_SUB = 20  # physics substeps per control step (0.1 s / 5 ms)
+N_SUB = 20  # physics substeps per control step here: 50 control steps give the 1000 physics steps
 LAYOUT_NAMES = sorted(layouts.LAYOUTS)
 
 
@@ -470,8 +470,10 @@ def press_fixed_box(k, c, depth=0.002, seconds=2.0):
     assert rest[0, 3] == pytest.approx(90 * DEG)  # arm1's sensor points along world +y
     half = 0.03
     box = scene.ObjectSpec("wall", size=(0.05, half, 0.05), pos=(rest[0, 0], apex_y + half, rest[0, 2]))
+    # Damped skins are bi_push's and bi_gather's, which step at 5 ms; the undamped one steps at 10 ms.
+    dt = layouts.bi_push().scene.timestep_s if c > 0 else layout.scene.timestep_s
     cfg = dataclasses.replace(layout.scene, skin_stiffness_npm=k, skin_damping_nspm=c, fixed_objects=True,
-                              objects=(box,))
+                              objects=(box,), timestep_s=dt)
     model = scene.build_model(cfg)
     ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control)
     data = rest_data(model, ctl, rest)

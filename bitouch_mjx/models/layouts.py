@@ -59,7 +59,9 @@ def bi_reorient() -> Layout:
     lo, hi = _box((-0.20, -0.12, z, -20 * DEG), (0.20, 0.04, z, 200 * DEG))
     rest1 = (0.0, -0.10, z, 90 * DEG)
     return Layout(
-        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0),  # the paper's "more elastic" skin
+        # The paper's "more elastic" skin. Undamped, it stays stable (and 2 mm = 1 N) at 10 ms steps,
+        # which halves the physics cost; the damped skins of push and gather chatter there and keep 5 ms.
+        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x", "y", "rz"),
                       workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))
@@ -85,7 +87,7 @@ def bi_lift() -> Layout:
     lo, hi = _box((-0.02, -0.09, z, 90 * DEG), (0.02, -0.01, 0.325, 90 * DEG))
     rest1 = (0.0, -0.08, z, 90 * DEG)
     return Layout(
-        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0),
+        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x",),
                       constant_velocity_mps=(0.0, 0.0, 0.005), workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))

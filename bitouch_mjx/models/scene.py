@@ -1,10 +1,12 @@
 """Compose the Bi-Touch scene with MjSpec: one MG400 (with its TacTip) attached twice, the support table,
 and the task's objects. Contacts are explicit pairs only, where they matter for the task.
 
-Timestep: 5 ms with implicitfast. The stiffest element is the k = 500 N/m skin spring on a 50 g core
-(ω ≈ 100 rad/s, ω·dt ≈ 0.5), and the arm's stiff position servos are integrated implicitly; 5 ms is the
-largest step at which pressing, pushing and the 1 N-per-2 mm skin test stay stable, and every substep per
-0.1 s control step costs MJX throughput (20 substeps here).
+Timestep: every substep per 0.1 s control step costs MJX throughput, so each task uses the largest step
+that stays stable with implicitfast. The stiffest elements are the skin spring on a 50 g core (k = 500 N/m:
+ω ≈ 100 rad/s) and the arm's stiff position servos (their damping is integrated implicitly). The undamped
+k = 500 skins of bi_reorient and bi_lift run at 10 ms (10 substeps; ω·dt ≈ 1, the 2 mm = 1 N press holds);
+the heavily damped skins of bi_push and bi_gather (c = 100-120 N s/m) make the stiff skin contact chatter
+at 10 ms (the mean force falls 4 % below k·x), so they keep the 5 ms default (20 substeps).
 """
 from __future__ import annotations
 
