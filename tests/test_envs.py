@@ -61,6 +61,14 @@ def test_random_rollout_shapes_and_episode_end(task):
     assert np.asarray(state.metrics["unstable"]).sum() == 0
 
 
+@pytest.mark.parametrize("task", envs.TASKS)
+def test_holding_still_does_not_end_the_episode(task):
+    # Zero actions hold the start pose: no task may terminate (drift, a dropped object) from that alone.
+    state = rollout(task, [np.zeros(ACTION_SIZES[task])] * 10, seed=11)
+    assert np.all(np.asarray(state.info["steps"]) == 10), np.asarray(state.info["steps"])
+    assert np.asarray(state.metrics["unstable"]).sum() == 0
+
+
 def test_make_rejects_unknown_task_and_key():
     with pytest.raises(ValueError, match="unknown task"):
         envs.make("bi_juggle")
@@ -147,7 +155,7 @@ def with_object_pose(env, state, k, xy, yaw):
 
 def info_of(state, k):
     return jax.tree.map(lambda x: x[k], {key: v for key, v in state.info.items()
-                                          if key not in ("steps", "truncation", "episode_done", "episode_metrics")})
+                                          if key not in ("steps", "truncation", "episode_done", "episode_metrics", "reset_key")})
 
 
 def test_bi_push_path_ranges_and_goal_advance():
@@ -278,7 +286,7 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
     assert float(info["perturbations"]) == 1.0
 
 
-def test_unstable_world_is_reset_and_counted():
+def test_bi_reorient_unstable_world_is_reset_and_counted():
     env, reset, step = compiled("bi_reorient")
     state = reset(jax.random.split(jax.random.PRNGKey(10), N))
     state = rollout("bi_reorient", [np.zeros(6)] * 2, state)

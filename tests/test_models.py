@@ -574,3 +574,21 @@ def test_arm_clearance(name):
                               - data.geom_xpos[model.geom("arm2/core_geom").id])
     assert core_gap == pytest.approx(0.02, abs=1e-4)
     assert scene.arm_clearance(model, data) < -0.019
+
+
+def test_external_force_acts_only_for_the_forced_substeps():
+    # A 2 kg free body in zero gravity, 10 N along +x for the first 3 of 8 substeps of 5 ms:
+    # Δv = F·3·dt/m = 0.075 m/s, and the force is cleared afterwards.
+    m = mujoco.MjModel.from_xml_string("""
+        <mujoco><option gravity="0 0 0" timestep="0.005" integrator="implicitfast"/>
+          <worldbody><body name="b"><freejoint/><geom type="sphere" size="0.05" mass="2"/></body></worldbody>
+        </mujoco>""")
+    mx = mjx.put_model(m)
+    d = mjx.make_data(m)
+    d = d.replace(xfrc_applied=d.xfrc_applied.at[1, 0].set(10.0))
+    run = jax.jit(sim.physics_steps, static_argnums=(3, 4))
+    d1 = run(mx, d, d.ctrl, 8, 3)
+    assert float(d1.qvel[0]) == pytest.approx(10.0 * 3 * 0.005 / 2.0, rel=1e-5)
+    assert float(jnp.abs(d1.xfrc_applied).max()) == 0.0
+    d_all = run(mx, d, d.ctrl, 8, None)
+    assert float(d_all.qvel[0]) == pytest.approx(10.0 * 8 * 0.005 / 2.0, rel=1e-5)

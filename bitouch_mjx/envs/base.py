@@ -2,7 +2,7 @@
 
 `reset(rng) -> State` and `step(state, action) -> State` are pure functions of JAX arrays. The task's
 own bookkeeping (TCP targets, goals, counters, its rng) lives in `state.info`, so that `step` is pure and
-a full reset (see `wrappers.AutoResetWrapper`) re-samples everything.
+a full reset (see `wrappers.ResamplingAutoResetWrapper`) re-samples everything.
 
 Object shapes and masses that a task randomises per episode are kept in `state.info["object"]` and put
 into the model at each step (`model.replace(...)`), so one compiled env covers every object size.
@@ -135,7 +135,11 @@ class BiTouchEnv(Env):
         poses, target, task_info = self.reset_task(k_task, obj)
         model = self._model(obj)
         data = mjx.make_data(self.mj_model)
-        target = self.world_frame(target)
+        # A task's start pose must lie in the workspace box (every point of which the tests check is
+        # reachable); clipping here keeps a sampled start from ever asking IK for an unreachable pose.
+        target = jnp.clip(self.world_frame(target), self.controller.low, self.controller.high)
+        rest = jnp.asarray(self.rest_tcp)
+        target = jnp.where(self.controller.reachable(target)[:, None], target, rest)
         qpos = self.controller.qpos_for(data.qpos, target)
         poses = poses.at[:, :3].add(jnp.asarray(self._origin))
         qpos = qpos.at[self._obj_qpos[:, None] + jnp.arange(7)].set(poses)
@@ -158,11 +162,8 @@ class BiTouchEnv(Env):
         target = self.controller.integrate(info["target"], action)
         ctrl = self.controller.servo_targets(target)
         data, info = self.perturb(state.pipeline_state, info)
-        k = self.perturb_substeps
-        if k:  # the perturbation force acts for the first k substeps only
-            data = physics_steps(model, data, ctrl, k)
-            data = data.replace(xfrc_applied=jnp.zeros_like(data.xfrc_applied))
-        data = physics_steps(model, data, ctrl, self.n_substeps - k)
+        # A perturbation force acts for the first perturb_substeps substeps only.
+        data = physics_steps(model, data, ctrl, self.n_substeps, self.perturb_substeps or None)
         info["target"] = target
         unstable = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
                      & (jnp.max(jnp.abs(data.qvel)) < self.config.max_qvel))

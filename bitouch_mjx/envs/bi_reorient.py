@@ -125,7 +125,7 @@ class BiReorient(BiTouchEnv):
         success = hold >= c.hold_steps
         drift = jnp.linalg.norm(p_obj - info["p_obj0"])
         reward = reward + c.reward_config.scales.success * success
-        done = success | (drift > c.max_drift_m) | (obj[2] < c.table_height_m - 0.05)
+        done = success | (drift > c.max_drift_m) | (obj[2] < 0.0)  # z: task frame, table top = 0
         info = dict(info, subgoal=subgoal, hold=hold)
         metrics = dict(terms)
         metrics.update(

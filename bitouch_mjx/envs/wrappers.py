@@ -1,43 +1,84 @@
-"""Training wrappers. brax's AutoResetWrapper restores the first reset's state for every later episode
-and leaves `info` alone, so every episode of an env would replay one initial condition with stale task
-bookkeeping; this one re-samples the episode from the env's own rng and resets the task info too."""
+"""Training wrappers for brax's PPO. brax's AutoResetWrapper restores each env's first reset for every later
+episode (and leaves `info` alone), so every episode of an env would replay one object, goal and start;
+`ResamplingAutoResetWrapper` starts a finished env on a freshly sampled episode instead."""
 from __future__ import annotations
+
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
-from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
-
-# Keys the episode wrapper owns; they survive a reset.
-_EPISODE_KEYS = ("steps", "truncation", "episode_done", "episode_metrics")
+from brax.envs.wrappers import training as brax_training
 
 
-class AutoResetWrapper(Wrapper):
-    def __init__(self, env: Env, base_env: Env):
+class FinalMetricsEpisodeWrapper(brax_training.EpisodeWrapper):
+    """brax's EpisodeWrapper, except that the metrics in `final_metrics` keep their last value of the
+    episode (what the task tables report) instead of being summed over the episode's steps."""
+
+    def __init__(self, env, episode_length: int, action_repeat: int, final_metrics: tuple[str, ...]):
+        super().__init__(env, episode_length, action_repeat)
+        self.final_metrics = tuple(final_metrics)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = super().step(state, action)
+        for name in self.final_metrics:
+            if name in nstate.metrics:
+                nstate.info["episode_metrics"][name] = nstate.metrics[name]
+        return nstate
+
+
+class ResamplingAutoResetWrapper(Wrapper):
+    """Starts a finished env on a freshly sampled episode (brax's AutoResetWrapper replays the env's first
+    reset forever, so every episode of an env would have the same object, goal and start).
+
+    Wraps the batched env; `base_reset` is the batched reset of the unwrapped env. The reset is computed
+    only on steps where some env is done (lax.cond on the batch), so fixed-length episodes pay for one
+    reset per episode, not per step. Each env's reset key lives in info['reset_key'].
+    """
+
+    _KEEP = ("steps", "truncation", "episode_done", "episode_metrics", "reset_key")
+
+    def __init__(self, env, base_reset: Callable[[jax.Array], State]):
         super().__init__(env)
-        self._reset_one = jax.vmap(base_env.reset)
+        self._base_reset = base_reset
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5EED))(rng)
+        return state
 
     def step(self, state: State, action: jax.Array) -> State:
         if "steps" in state.info:
-            state.info["steps"] = jnp.where(state.done, 0, state.info["steps"])
+            state.info["steps"] = jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"])
         state = self.env.step(state.replace(done=jnp.zeros_like(state.done)), action)
-        fresh = self._reset_one(state.info["rng"])
+        keys = jax.vmap(jax.random.split)(state.info["reset_key"])  # (n, 2, key)
+        next_keys, reset_keys = keys[:, 0], keys[:, 1]
+        done = state.done > 0
 
         def where_done(new, old):
-            done = state.done.reshape(state.done.shape + (1,) * (old.ndim - state.done.ndim))
-            return jnp.where(done, new, old)
+            d = done.reshape(done.shape + (1,) * (old.ndim - done.ndim))
+            return jnp.where(d, new, old)
 
-        info = dict(state.info)
-        for k, v in fresh.info.items():
-            if k not in _EPISODE_KEYS:
-                info[k] = jax.tree.map(where_done, v, state.info[k])
-        return state.replace(pipeline_state=jax.tree.map(where_done, fresh.pipeline_state, state.pipeline_state),
-                             obs=jax.tree.map(where_done, fresh.obs, state.obs), info=info)
+        def with_fresh(state):
+            fresh = self._base_reset(reset_keys)
+            info = dict(state.info)
+            for k, v in fresh.info.items():
+                if k not in self._KEEP and k in info:
+                    info[k] = jax.tree_util.tree_map(where_done, v, info[k])
+            return state.replace(pipeline_state=jax.tree_util.tree_map(where_done, fresh.pipeline_state,
+                                                                       state.pipeline_state),
+                                 obs=jax.tree_util.tree_map(where_done, fresh.obs, state.obs), info=info)
+
+        state = jax.lax.cond(jnp.any(done), with_fresh, lambda s: s, state)
+        state.info["reset_key"] = next_keys
+        return state
 
 
-def wrap_for_training(env: Env, episode_length: int, action_repeat: int = 1, randomization_fn=None) -> Env:
-    """Drop-in for brax.envs.wrappers.training.wrap (pass as ppo.train's wrap_env_fn)."""
+def wrap_for_training(env: Env, episode_length: int, action_repeat: int = 1, randomization_fn=None,
+                      final_metrics: tuple = ()) -> Env:
+    """Drop-in for brax.envs.wrappers.training.wrap: vmap, episode bookkeeping, resampling auto-reset."""
     if randomization_fn is not None:
-        raise ValueError("bitouch_mjx envs randomise per episode in reset(); randomization_fn is unused")
-    wrapped = EpisodeWrapper(VmapWrapper(env), episode_length, action_repeat)
-    return AutoResetWrapper(wrapped, env)
+        raise ValueError("randomization_fn is not supported: the envs randomise per episode in reset()")
+    wrapped = FinalMetricsEpisodeWrapper(brax_training.VmapWrapper(env), episode_length, action_repeat,
+                                         tuple(final_metrics))
+    return ResamplingAutoResetWrapper(wrapped, jax.vmap(env.reset))

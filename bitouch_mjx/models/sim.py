@@ -2,9 +2,23 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 from mujoco import mjx
 
 
-def physics_steps(mjx_model: mjx.Model, data: mjx.Data, ctrl, n_substeps: int) -> mjx.Data:
+def physics_steps(mjx_model: mjx.Model, data: mjx.Data, ctrl, n_substeps: int, force_substeps: int | None = None
+                  ) -> mjx.Data:
+    """`n_substeps` MJX steps with `ctrl` held. data.xfrc_applied acts for the first `force_substeps` of
+    them (None: all) and is zero afterwards. One loop either way: a second loop for the unforced substeps
+    would put a second copy of mjx.step into the compiled program."""
     data = data.replace(ctrl=ctrl)
-    return jax.lax.fori_loop(0, n_substeps, lambda _, d: mjx.step(mjx_model, d), data)
+    if force_substeps is None or force_substeps >= n_substeps:
+        return jax.lax.fori_loop(0, n_substeps, lambda _, d: mjx.step(mjx_model, d), data)
+    xfrc = data.xfrc_applied
+
+    def substep(i, d):
+        d = d.replace(xfrc_applied=jnp.where(i < force_substeps, xfrc, jnp.zeros_like(xfrc)))
+        return mjx.step(mjx_model, d)
+
+    data = jax.lax.fori_loop(0, n_substeps, substep, data)
+    return data.replace(xfrc_applied=jnp.zeros_like(xfrc))
