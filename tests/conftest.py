@@ -13,3 +13,31 @@ _cache.mkdir(parents=True, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(_cache))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+_TASKS = ("bi_push", "bi_reorient", "bi_gather", "bi_lift")
+
+
+def pytest_collection_modifyitems(config, items):
+    """xdist groups: a test_envs test goes with the other tests of its task (they share that task's compiled
+    step); every other test with the rest of its file (module fixtures: compiled models, a trained run)."""
+    import pytest
+
+    for item in items:
+        module = item.path.name
+        if module == "test_envs.py":
+            group = next((t for t in _TASKS if t in item.nodeid), module)
+        elif module == "test_train_tasks.py":
+            group = item.nodeid  # each task's tiny training compiles its own graphs
+        else:
+            group = module
+        item.add_marker(pytest.mark.xdist_group(group))
+    # The longest groups first, so that no worker starts one near the end while the others sit idle.
+    # bi_gather compiles the largest graphs. Other files keep their order (module fixtures need it).
+    first = {"test_train_tasks.py": 0, "test_envs.py": 1}
+
+    def order(item):
+        rank = first.get(item.path.name, 2)
+        return rank, rank < 2 and "bi_gather" not in item.nodeid
+
+    items.sort(key=order)

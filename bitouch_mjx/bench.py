@@ -1,0 +1,191 @@
+"""Throughput benchmark (not a test): env steps/s per task and num_envs, with and without tactile images,
+and PPO training steps/s. Prints JSON (and writes it with --json).
+
+    python -m bitouch_mjx.bench                                   # every task; num_envs 64 … 16384 on GPU
+    python -m bitouch_mjx.bench --tasks bi_push --num-envs 1024,8192 --image-size 128 --json bench.json
+    python -m bitouch_mjx.bench --no-train --images on
+
+Env steps/s: a jitted scan of --steps vmapped env steps with uniform random actions, timed after a first
+(compiling) run; steps/s = num_envs x steps / wall clock. "images off" sets the env key tactile_enabled to
+False (skipped where the task has no such key). Training steps/s: the driver with the chosen preset for
+--train-timesteps steps, measured as env steps / wall clock after the first epoch (compilation excluded)
+and overall.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from bitouch_mjx.ppo import cli
+
+PROG = "python -m bitouch_mjx.bench"
+GPU_NUM_ENVS = (64, 256, 1024, 4096, 16384)
+CPU_NUM_ENVS = (16, 64)
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    values = tuple(cli.positive_int(t) for t in text.split(",") if t.strip())
+    if not values:
+        raise ValueError("empty list")
+    return values
+
+
+def build_parser() -> cli.OneLineParser:
+    p = cli.OneLineParser(prog=PROG, description="Env and training throughput of the Bi-Touch tasks.")
+    p.add_argument("--tasks", help="comma-separated tasks (default: all)")
+    p.add_argument("--num-envs", type=_int_list, help="comma-separated (default GPU 64,...,16384; CPU 16,64)")
+    p.add_argument("--steps", type=cli.positive_int, default=100, help="env steps per env per timed run")
+    p.add_argument("--repeats", type=cli.positive_int, default=2, help="timed runs after the compiling one")
+    p.add_argument("--images", choices=("both", "on", "off"), default="both")
+    p.add_argument("--image-size", type=cli.positive_int, help="tactile image side (default: the task's)")
+    p.add_argument("--no-train", action="store_true", help="skip the training benchmark")
+    p.add_argument("--preset", choices=("cpu", "full"), help="training preset (default: cpu on CPU, else full)")
+    p.add_argument("--train-num-envs", type=cli.positive_int, help="num_envs for training (default: the preset's)")
+    p.add_argument("--train-timesteps", type=cli.positive_int, help="training env steps (default 3 epochs' worth)")
+    p.add_argument("--json", dest="json_path", type=Path)
+    return p
+
+
+def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from bitouch_mjx.ppo import registry
+
+    env = registry.make(task, **overrides)
+    reset = jax.jit(jax.vmap(env.reset))
+    vstep = jax.vmap(env.step)
+    action_size = int(env.action_size)
+
+    def run(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (num_envs, action_size), minval=-1.0, maxval=1.0)
+            return vstep(s, a), ()
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state
+
+    run = jax.jit(run, donate_argnums=0)
+    t0 = time.time()
+    state = reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    state = run(state, jax.random.PRNGKey(1))
+    jax.block_until_ready(state)
+    compile_s = time.time() - t0
+    times = []
+    for i in range(repeats):
+        t = time.time()
+        state = run(state, jax.random.PRNGKey(2 + i))
+        jax.block_until_ready(state)
+        times.append(time.time() - t)
+    best = min(times)
+    return dict(task=task, num_envs=num_envs, steps_per_env=steps, overrides=_plain(overrides),
+                env_steps_per_s=num_envs * steps / best, env_steps_per_s_mean=num_envs * steps * len(times) / sum(times),
+                first_run_s=compile_s, ok=True, finite=bool(jnp.all(jnp.isfinite(state.reward))))
+
+
+def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | None, overrides: dict) -> dict:
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver
+
+    cfg = ppo_config_lib.ppo_config(task, preset)
+    if num_envs is not None:
+        cfg.num_envs = num_envs
+        if (cfg.batch_size * cfg.num_minibatches) % num_envs:
+            cfg.batch_size = max(num_envs // cfg.num_minibatches, 1)
+            if (cfg.batch_size * cfg.num_minibatches) % num_envs:
+                cfg.batch_size, cfg.num_minibatches = num_envs, 1
+    per_update = cfg.batch_size * cfg.num_minibatches * cfg.unroll_length
+    cfg.num_evals = 4  # 3 epochs: the first compiles, the other two are timed
+    cfg.num_timesteps = timesteps or 3 * per_update
+    cfg.num_eval_episodes = 0
+    result = driver.train(task, cfg, overrides, logdir=None, show_progress=False)
+    return dict(task=task, preset=preset, num_envs=int(cfg.num_envs), env_steps=result.env_steps,
+                wall_clock_s=result.wall_clock_s, env_steps_per_s_overall=result.env_steps_per_s,
+                env_steps_per_s_after_first_epoch=result.env_steps_per_s_after_first_epoch,
+                overrides=_plain(overrides), ok=True,
+                last_episode_metrics={k: v for k, v in result.metrics.items() if k.startswith("episode/")})
+
+
+def _plain(d: dict) -> dict:
+    return {k: v for k, v in d.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.quiet_stdout():
+        import jax
+
+        from bitouch_mjx.ppo import registry
+
+    tasks = tuple(registry.task_names())
+    chosen = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tasks
+    unknown = [t for t in chosen if t not in tasks]
+    if unknown or not chosen:
+        return cli.fail(PROG, f"unknown task(s) {', '.join(unknown) or '(none)'}; choose from {', '.join(tasks)}")
+    on_cpu = jax.default_backend() == "cpu"
+    num_envs_list = args.num_envs or (CPU_NUM_ENVS if on_cpu else GPU_NUM_ENVS)
+    preset = args.preset or ("cpu" if on_cpu else "full")
+    out = dict(
+        date=datetime.datetime.now().isoformat(timespec="seconds"),
+        backend=jax.default_backend(),
+        devices=[str(d) for d in jax.local_devices()],
+        device_kind=jax.local_devices()[0].device_kind,
+        jax=jax.__version__,
+        env=[],
+        train=[],
+    )
+    for task in chosen:
+        default = registry.default_config(task)
+        base = {}
+        if args.image_size is not None and "image_size" in default:
+            base["image_size"] = args.image_size
+        variants = []
+        if args.images in ("both", "on"):
+            variants.append(("on", dict(base, tactile_enabled=True) if "tactile_enabled" in default else dict(base)))
+        if args.images in ("both", "off"):
+            if "tactile_enabled" in default:
+                variants.append(("off", dict(base, tactile_enabled=False)))
+            else:
+                out["env"].append(dict(task=task, images="off", ok=False, error="env has no tactile_enabled key"))
+        for n in num_envs_list:
+            for images, overrides in variants:
+                try:
+                    row = bench_env(task, n, args.steps, args.repeats, overrides)
+                except Exception as e:  # noqa: BLE001 - e.g. out of memory at large num_envs: record and go on
+                    row = dict(task=task, num_envs=n, ok=False, error=f"{type(e).__name__}: {e}".splitlines()[0],
+                               traceback=traceback.format_exc(limit=3))
+                row["images"] = images
+                out["env"].append(row)
+                _progress(row)
+        if not args.no_train:
+            try:
+                row = bench_train(task, preset, args.train_num_envs, args.train_timesteps, dict(base))
+            except Exception as e:  # noqa: BLE001
+                row = dict(task=task, preset=preset, ok=False, error=f"{type(e).__name__}: {e}".splitlines()[0])
+            out["train"].append(row)
+            _progress(row)
+    text = json.dumps(out, indent=2, sort_keys=True)
+    print(text)
+    if args.json_path is not None:
+        args.json_path.parent.mkdir(parents=True, exist_ok=True)
+        args.json_path.write_text(text)
+    return 0
+
+
+def _progress(row: dict) -> None:
+    if not row.get("ok"):
+        print(f"{row.get('task')}: failed: {row.get('error')}", file=sys.stderr, flush=True)
+    elif "images" in row:
+        print(f"{row['task']} images {row['images']:>3} num_envs {row['num_envs']:>6}: "
+              f"{row['env_steps_per_s']:>12,.0f} env steps/s", file=sys.stderr, flush=True)
+    else:
+        print(f"{row['task']} training ({row['preset']}, {row['num_envs']} envs): "
+              f"{row['env_steps_per_s_after_first_epoch'] or 0:,.0f} env steps/s after compile, "
+              f"{row['env_steps_per_s_overall']:,.0f} overall", file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

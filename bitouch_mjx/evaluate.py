@@ -1,0 +1,132 @@
+"""Evaluate a trained policy: deterministic episodes, the task's table row as markdown and JSON.
+
+    python -m bitouch_mjx.evaluate --checkpoint runs/bi_push-...            # a run's latest checkpoint
+    python -m bitouch_mjx.evaluate --checkpoint runs/x/checkpoints/000000409600 --episodes 20 \
+        --json out.json --video out.mp4                                     # or .gif
+
+The environment is rebuilt from the checkpoint's config (its env overrides; --set KEY=VALUE changes env
+keys for the evaluation). Episodes default to the env's `eval_episodes` (the paper's protocol) or 10.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the video's offscreen renderer
+
+from bitouch_mjx.ppo import cli  # noqa: E402
+
+PROG = "python -m bitouch_mjx.evaluate"
+DEFAULT_EPISODES = 10
+
+
+def build_parser() -> cli.OneLineParser:
+    p = cli.OneLineParser(prog=PROG, description="Evaluate a PPO checkpoint on its task.")
+    p.add_argument("--checkpoint", required=True, type=Path, help="a run's logdir (latest checkpoint) or one checkpoint")
+    p.add_argument("--episodes", type=cli.positive_int, help="episodes (default: the task's protocol, else 10)")
+    p.add_argument("--seed", type=cli.non_negative_int, default=1000, help="seed of the first episode's reset")
+    p.add_argument("--video", type=Path, help="write episode 0 as a video: both arms and the two tactile images (.mp4 or .gif)")
+    p.add_argument("--json", dest="json_path", type=Path, help="also write the results as JSON here")
+    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
+                   help="env config key for the evaluation; repeatable")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.quiet_stdout():
+        import numpy as np
+
+        from bitouch_mjx.ppo import checkpoint, driver, evaluation, registry
+
+    try:
+        try:
+            ckpt = checkpoint.load(args.checkpoint)
+        except checkpoint.CheckpointError as e:
+            raise cli.UsageError(str(e)) from None
+        task = ckpt.config["task"]
+        if task not in registry.task_names():
+            raise cli.UsageError(f"the checkpoint's task {task!r} is not available here")
+        env_default = registry.default_config(task)
+        overrides = dict(ckpt.config.get("env_overrides", {}))
+        for key, raw in args.settings:
+            key = key[4:] if key.startswith("env.") else key
+            if not _has(env_default, key):
+                raise cli.UsageError(f"unknown env config key {key!r}")
+            overrides.update(cli.coerce_env_settings({key: raw}, env_default))
+        try:
+            env = registry.make(task, **_nest(overrides, env_default))
+        except (ValueError, KeyError, TypeError) as e:
+            raise cli.UsageError(f"cannot build env {task} with {overrides}: {e}") from None
+    except cli.UsageError as e:
+        return cli.fail(PROG, str(e))
+
+    episodes = args.episodes or int(getattr(env, "eval_episodes", 0) or DEFAULT_EPISODES)
+    env_cfg = getattr(env, "config", None)
+    episode_length = int(getattr(env_cfg, "episode_length", 0) or ckpt.config["env_config"]["episode_length"])
+    metric_names = driver.eval_metric_names(env)
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    runner = evaluation.EpisodeRunner(env, episodes, episode_length, metric_names=metric_names,
+                                      make_policy=ppo_networks.make_inference_fn(ckpt.networks),
+                                      record=args.video is not None)
+    results = runner.run(ckpt.params, seed=args.seed)
+    data = evaluation.results_json(task, results, extra=dict(checkpoint=str(ckpt.path), step=ckpt.step,
+                                                             seed=args.seed))
+    finite = all(np.all(np.isfinite(v)) for v in results.metrics.values())
+    print(evaluation.markdown_table(task, results, metric_names))
+    print()
+    print(json.dumps({k: v for k, v in data.items()}, indent=2, sort_keys=True))
+    if args.json_path is not None:
+        evaluation.save_json(args.json_path, data)
+    if args.video is not None:
+        ctrl_dt = float(getattr(env_cfg, "ctrl_dt", 0.1) or 0.1)
+        try:
+            frames = evaluation.compose_frames(results.trajectory, evaluation.scene_render_fn(env))
+        except Exception as e:  # noqa: BLE001 - no GL here, say: the tactile images alone still make a video
+            print(f"{PROG}: warning: scene rendering failed ({type(e).__name__}: {e}); tactile images only",
+                  file=sys.stderr)
+            frames = evaluation.compose_frames(results.trajectory, None)
+        try:
+            path = evaluation.write_video(args.video, frames, fps=1.0 / ctrl_dt)
+        except RuntimeError as e:
+            return cli.fail(PROG, str(e))
+        print(f"video: {path}", file=sys.stderr)
+    if not finite:
+        print(f"{PROG}: warning: some metrics are not finite", file=sys.stderr)
+    return 0
+
+
+def _has(cfg, key: str) -> bool:
+    from bitouch_mjx.ppo import config as ppo_config_lib
+
+    return ppo_config_lib.has_path(cfg, key)
+
+
+def _nest(overrides: dict, env_default) -> dict:
+    """Dotted keys → their top-level section, as driver.build_env_config passes them to make()."""
+    import ml_collections
+
+    flat = {k: v for k, v in overrides.items() if "." not in k}
+    dotted = {k: v for k, v in overrides.items() if "." in k}
+    if dotted:
+        cfg = ml_collections.ConfigDict(env_default.to_dict())
+        for top, value in flat.items():
+            if isinstance(value, dict) and top in cfg:
+                cfg[top] = value
+        for key, value in dotted.items():
+            *parents, leaf = key.split(".")
+            node = cfg
+            for p in parents:
+                node = node[p]
+            node[leaf] = value
+            top = parents[0]
+            flat[top] = cfg[top].to_dict()
+    return flat
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,162 @@
+"""Checkpoints: Orbax params plus the run's config as JSON; loading rebuilds the network from the config.
+
+Layout of a run's logdir:
+
+    LOGDIR/config.json                      the run: task, ppo config, env overrides, network, obs sizes
+    LOGDIR/checkpoints/000000409600/        one checkpoint per epoch, named by cumulative env steps
+        params/                             Orbax pytree: normalizer statistics, policy, value params
+        config.json                         the run's config plus "step" (the checkpoint is self-contained)
+
+brax's own `checkpoint.load_policy` does not work with these networks (REFERENCE §8), so `load` builds
+the networks from the saved config, makes a template of the parameters by initialising them, and casts
+the restored arrays onto it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import warnings
+from pathlib import Path
+from typing import Any, Callable
+
+import flax.serialization
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.ppo import networks as ppo_networks
+
+from bitouch_mjx.ppo import networks
+
+CONFIG_NAME = "config.json"
+PARAMS_NAME = "params"
+CHECKPOINTS_DIR = "checkpoints"
+_STEP_DIR = re.compile(r"^\d+$")
+
+
+class CheckpointError(ValueError):
+    """A path that is not a checkpoint or a run directory, or a checkpoint that does not fit."""
+
+
+@dataclasses.dataclass
+class Checkpoint:
+    path: Path
+    config: dict[str, Any]  # the run config saved with the checkpoint (JSON types)
+    params: tuple[Any, Any, Any]  # (normalizer statistics, policy params, value params), brax's layout
+    networks: ppo_networks.PPONetworks
+
+    @property
+    def step(self) -> int:
+        return int(self.config.get("step", 0))
+
+    def make_policy(self, deterministic: bool = True) -> Callable:
+        """brax-style policy(obs, key) -> (action, extras) for batched observations (not jitted)."""
+        return ppo_networks.make_inference_fn(self.networks)(self.params, deterministic=deterministic)
+
+
+def build_networks(run_config: dict[str, Any]) -> ppo_networks.PPONetworks:
+    """The PPO networks described by a run config (observation sizes, action size, network section)."""
+    normalize = running_statistics.normalize if run_config["normalize_observations"] else (lambda x, y: x)
+    obs_size = {k: tuple(v) for k, v in run_config["observation_size"].items()}
+    return networks.make_ppo_networks(obs_size, int(run_config["action_size"]), preprocess_observations_fn=normalize,
+                                      **networks.normalised_network_config(run_config["network"]))
+
+
+def params_template(run_config: dict[str, Any], nets: ppo_networks.PPONetworks | None = None):
+    """(normalizer, policy, value) with the structure, shapes and dtypes of saved ones (abstract leaves)."""
+    nets = nets or build_networks(run_config)
+    obs_size = {k: tuple(v) for k, v in run_config["observation_size"].items()}
+    stats_shapes = {k: specs.Array(s[-1:], np.dtype("float32")) for k, s in obs_size.items()
+                    if not k.startswith("pixels/")}
+
+    def init(key):
+        key_policy, key_value = jax.random.split(key)
+        return (running_statistics.init_state(stats_shapes), nets.policy_network.init(key_policy),
+                nets.value_network.init(key_value))
+
+    return jax.eval_shape(init, jax.random.PRNGKey(0))
+
+
+def save(ckpt_dir: str | Path, params: tuple[Any, Any, Any], run_config: dict[str, Any]) -> Path:
+    """Write params (Orbax) and run_config (JSON) into ckpt_dir, which must not exist yet."""
+    ckpt_dir = Path(ckpt_dir).absolute()
+    if ckpt_dir.exists():
+        raise CheckpointError(f"checkpoint {ckpt_dir} already exists; not overwriting it")
+    ckpt_dir.mkdir(parents=True)
+    state = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(jax.device_get(tuple(params))))
+    ocp.PyTreeCheckpointer().save(ckpt_dir / PARAMS_NAME, state)
+    (ckpt_dir / CONFIG_NAME).write_text(json.dumps(run_config, indent=2, sort_keys=True))
+    return ckpt_dir
+
+
+def list_checkpoints(run_dir: str | Path) -> list[Path]:
+    """A run's checkpoints, oldest first."""
+    root = Path(run_dir) / CHECKPOINTS_DIR
+    if not root.is_dir():
+        return []
+    found = [p for p in root.iterdir() if p.is_dir() and _STEP_DIR.match(p.name) and (p / PARAMS_NAME).is_dir()]
+    return sorted(found, key=lambda p: int(p.name))
+
+
+def resolve(path: str | Path) -> Path:
+    """A checkpoint dir given itself or a run's logdir (its latest checkpoint)."""
+    path = Path(path)
+    if (path / PARAMS_NAME).is_dir() and (path / CONFIG_NAME).is_file():
+        return path
+    found = list_checkpoints(path)
+    if found:
+        return found[-1]
+    if not path.exists():
+        raise CheckpointError(f"no such checkpoint or run directory: {path}")
+    raise CheckpointError(f"{path} holds no checkpoint (expected {PARAMS_NAME}/ and {CONFIG_NAME}, "
+                          f"or {CHECKPOINTS_DIR}/<step>/)")
+
+
+def _restore_raw(params_dir: Path):
+    checkpointer = ocp.PyTreeCheckpointer()
+    try:
+        metadata = checkpointer.metadata(params_dir)
+        metadata = getattr(metadata, "item_metadata", metadata)
+        restore_args = jax.tree_util.tree_map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), metadata)
+        return checkpointer.restore(params_dir, ocp.args.PyTreeRestore(restore_args=restore_args))
+    except (AttributeError, TypeError):  # an Orbax without this API: plain restore
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return checkpointer.restore(params_dir)
+
+
+def load(path: str | Path) -> Checkpoint:
+    """Load a checkpoint (or a run's latest) by rebuilding its networks from the saved config."""
+    ckpt_dir = resolve(path)
+    config = json.loads((ckpt_dir / CONFIG_NAME).read_text())
+    nets = build_networks(config)
+    template = params_template(config, nets)
+    raw = _restore_raw((ckpt_dir / PARAMS_NAME).absolute())
+
+    def cast(t, x):
+        x = np.asarray(x)
+        if x.shape != tuple(t.shape):
+            raise CheckpointError(f"checkpoint {ckpt_dir} does not fit its config: array of shape {x.shape} "
+                                  f"where the network has {t.shape}")
+        dtype = t.dtype
+        if dtype == np.float64 and not jax.config.jax_enable_x64:
+            dtype = np.float32  # e.g. the normalizer's std_eps, a Python float when initialised
+        return x.astype(dtype)
+
+    template_state = flax.serialization.to_state_dict(template)
+    try:
+        restored_state = jax.tree_util.tree_map(cast, template_state, raw)
+    except ValueError as e:
+        if isinstance(e, CheckpointError):
+            raise
+        raise CheckpointError(f"checkpoint {ckpt_dir} does not fit its config: {e}") from None
+    params = flax.serialization.from_state_dict(template, restored_state)
+    return Checkpoint(path=ckpt_dir, config=config, params=tuple(params), networks=nets)
+
+
+def load_policy(path: str | Path, deterministic: bool = True) -> tuple[Callable, dict[str, Any]]:
+    """(jitted policy(obs, key) -> (action, extras), run config). Observations may be batched or single."""
+    ckpt = load(path)
+    policy = ckpt.make_policy(deterministic=deterministic)
+    return jax.jit(policy), ckpt.config

@@ -1,0 +1,194 @@
+"""PPO configurations per task and preset, as data.
+
+    cfg = ppo_config("bi_reorient", preset="full")
+    set_by_path(cfg, "network.tactile_feature_size", "128")   # any field, from a string
+
+Presets
+- 'cpu' (default): small but real; finishes in under 10 minutes on a 2-core CPU (32 envs, 32² images).
+- 'full': the GPU recipe, thousands of envs, sized for <= 5 minutes of wall clock per task on one H100.
+
+The `env` section holds the preset's environment overrides (passed to `envs.make`); the CLI's
+--image-size/--image-mode and env keys given with --set are applied on top. Original SB3 recipe for
+reference (REFERENCE §5): 10 envs x 2048 steps per update, batch 64, 10 epochs, lr 3e-4, gamma 0.95,
+lambda 0.9, clip 0.2.
+"""
+from __future__ import annotations
+
+import ast
+import copy
+from typing import Any
+
+import ml_collections
+
+from bitouch_mjx.ppo import networks
+
+PRESETS = ("cpu", "full")
+
+
+def _base(preset: str) -> dict[str, Any]:
+    common = dict(
+        discounting=0.95,  # gamma per 0.1 s env step (original: 0.95)
+        gae_lambda=0.9,  # original: 0.9
+        clipping_epsilon=0.2,  # original: 0.2
+        learning_rate=3e-4,  # original: 3e-4
+        entropy_cost=1e-3,
+        max_grad_norm=1.0,
+        reward_scaling=1.0,
+        normalize_observations=True,  # running mean/std of proprio and privileged (never of tactile)
+        num_resets_per_eval=0,  # brax: host-side resets of all envs per epoch (0: rely on auto-reset)
+        seed=0,
+        max_devices=0,  # 0: every local device; n: at most n (e.g. the 1-GPU half of a scaling test)
+        log_training_metrics=True,  # episode metrics of the training rollouts to the bar and tensorboard
+        num_eval_episodes=0,  # deterministic episodes run at each checkpoint (0: none)
+    )
+    if preset == "cpu":
+        return dict(
+            common,
+            # Measured (2-core CPU, bi_reorient, 32² images): ~320 env steps/s after ~2.5 min of compiling,
+            # so 81,920 steps finish in about 7 minutes.
+            num_timesteps=81_920,
+            num_envs=32,
+            unroll_length=16,
+            batch_size=64,  # trajectories of unroll_length per minibatch
+            num_minibatches=4,  # 64 x 4 = 256 trajectories = 4096 env steps per update
+            num_updates_per_batch=4,
+            num_evals=6,  # checkpoints / progress epochs (brax: num_evals - 1 epochs)
+            # 32² → 8² → 4² → 2² patches per sensor; 'patch' trains ~4x faster than 'conv' on a CPU.
+            network=dict(networks.DEFAULT_NETWORK_CONFIG, tactile_encoder="patch", tactile_channels=(8, 16, 16),
+                         tactile_kernel_sizes=(4, 2, 2), tactile_strides=(4, 2, 2), tactile_feature_size=32,
+                         policy_hidden_sizes=(128, 128), value_hidden_sizes=(128, 128)),
+            env=dict(image_size=32),
+        )
+    if preset == "full":
+        return dict(
+            common,
+            num_timesteps=20_000_000,
+            num_envs=8192,
+            unroll_length=20,
+            batch_size=512,
+            num_minibatches=16,  # 512 x 16 = 8192 trajectories = 163,840 env steps per update
+            num_updates_per_batch=4,
+            num_evals=11,
+            num_eval_episodes=0,
+            # H200, 8192 envs, 128² (fake env, so network + PPO only): 'patch' 130 k env steps/s, 'conv' 56 k.
+            network=dict(networks.DEFAULT_NETWORK_CONFIG, tactile_encoder="patch"),
+            env=dict(image_size=128),
+        )
+    raise KeyError(preset)
+
+
+# Per-task changes to the base preset (dotted keys). bi_lift got 3x the samples in the original.
+_TASK_OVERRIDES: dict[str, dict[str, dict[str, Any]]] = {
+    "cpu": {},  # the 10-minute CPU budget, not the task, sets the size here
+    "full": {
+        "bi_lift": {"num_timesteps": 30_000_000},
+    },
+}
+
+
+def ppo_config(task: str, preset: str = "cpu") -> ml_collections.ConfigDict:
+    """The PPO config for `task` under `preset` (a fresh ConfigDict each call)."""
+    if preset not in PRESETS:
+        raise KeyError(preset)
+    cfg = ml_collections.ConfigDict(copy.deepcopy(_base(preset)))
+    for key, value in _TASK_OVERRIDES.get(preset, {}).get(task, {}).items():
+        _set(cfg, key, value)
+    return cfg
+
+
+def has_path(cfg: ml_collections.ConfigDict, path: str) -> bool:
+    node = cfg
+    for part in path.split("."):
+        if not isinstance(node, ml_collections.ConfigDict) or part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def get_path(cfg: ml_collections.ConfigDict, path: str) -> Any:
+    node = cfg
+    for part in path.split("."):
+        node = node[part]
+    return node
+
+
+def _set(cfg: ml_collections.ConfigDict, path: str, value: Any) -> None:
+    *parents, leaf = path.split(".")
+    node = cfg
+    for part in parents:
+        node = node[part]
+    node[leaf] = value
+
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+
+
+def parse_value(raw: str, current: Any) -> Any:
+    """`raw` (a command-line string) converted to the type of the field's current value."""
+    raw = raw.strip()
+    if isinstance(current, bool):
+        low = raw.lower()
+        if low in _TRUE:
+            return True
+        if low in _FALSE:
+            return False
+        raise ValueError(f"expected a boolean, got {raw!r}")
+    if isinstance(current, int):
+        try:
+            return int(raw)
+        except ValueError:
+            pass
+        try:
+            value = float(raw)  # allow 1e6
+        except ValueError:
+            value = None
+        if value is None or value != int(value):
+            raise ValueError(f"expected an integer, got {raw!r}")
+        return int(value)
+    if isinstance(current, float):
+        try:
+            return float(raw)
+        except ValueError:
+            raise ValueError(f"expected a number, got {raw!r}") from None
+    if isinstance(current, str):
+        return raw
+    if isinstance(current, (tuple, list)):
+        try:
+            items = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            items = [s for s in raw.strip("()[]").split(",") if s.strip()]
+        if not isinstance(items, (tuple, list)):
+            items = [items]
+        proto = current[0] if len(current) else None
+        items = [parse_value(str(x), proto) if proto is not None else x for x in items]
+        return type(current)(items)
+    if current is None:
+        if raw.lower() in ("none", "null"):
+            return None
+        try:
+            return ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            return raw
+    raise ValueError(f"cannot set a field of type {type(current).__name__} from the command line")
+
+
+def set_by_path(cfg: ml_collections.ConfigDict, path: str, raw: str) -> Any:
+    """Set cfg[path] (dotted) from a string; KeyError if the field does not exist, ValueError if bad."""
+    if not has_path(cfg, path):
+        raise KeyError(path)
+    current = get_path(cfg, path)
+    if isinstance(current, ml_collections.ConfigDict):
+        raise ValueError(f"{path} is a section, not a value")
+    value = parse_value(raw, current)
+    if isinstance(current, (int, float)) and not isinstance(current, bool) and value is not None:
+        value = type(current)(value)
+    if current is None:
+        # ConfigDict fixes a field's type at first assignment; a None field accepts anything once.
+        *parents, leaf = path.split(".")
+        node = get_path(cfg, ".".join(parents)) if parents else cfg
+        with node.ignore_type():
+            node[leaf] = value
+        return value
+    _set(cfg, path, value)
+    return value

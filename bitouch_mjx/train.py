@@ -1,0 +1,130 @@
+"""Train a Bi-Touch task with PPO.
+
+    python -m bitouch_mjx.train                                  # bi_reorient, 'cpu' preset: < 10 min on 2 cores
+    python -m bitouch_mjx.train --task bi_push --preset full     # the GPU recipe
+    python -m bitouch_mjx.train --task bi_lift --num-envs 64 --image-size 64 --set learning_rate=1e-3
+    python -m bitouch_mjx.train --logdir runs/x --resume          # continue runs/x from its latest checkpoint
+
+The run's config.json, tensorboard events and checkpoints go to --logdir (default runs/TASK-DATE-TIME).
+Any PPO config key (see bitouch_mjx/ppo/config.py; nested ones dotted, e.g. network.tactile_feature_size)
+or env config key can be set with --set KEY=VALUE; prefix 'ppo.' or 'env.' where a name is in both.
+Bad input prints one line on stderr and exits with code 2.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from bitouch_mjx.ppo import cli
+
+PROG = "python -m bitouch_mjx.train"
+DEFAULT_TASK = "bi_reorient"
+
+
+def build_parser() -> cli.OneLineParser:
+    p = cli.OneLineParser(prog=PROG, description="Train a Bi-Touch task with brax PPO.")
+    p.add_argument("--task", default=DEFAULT_TASK, help=f"task name (default {DEFAULT_TASK})")
+    p.add_argument("--preset", choices=("cpu", "full"), default=None,
+                   help="PPO preset: cpu (default; small, < 10 min on 2 cores) or full (the GPU recipe)")
+    p.add_argument("--num-envs", type=cli.positive_int, help="parallel envs (a multiple of the device count)")
+    p.add_argument("--num-timesteps", type=cli.positive_int, help="env steps to train for")
+    p.add_argument("--seed", type=cli.non_negative_int)
+    p.add_argument("--logdir", type=Path, help="run directory (default runs/TASK-DATE-TIME)")
+    p.add_argument("--image-mode", help="env image_mode (e.g. depth, indentation)")
+    p.add_argument("--image-size", type=cli.positive_int, help="tactile image side in pixels")
+    p.add_argument("--resume", nargs="?", const=True, default=None, metavar="DIR",
+                   help="continue from DIR (a checkpoint or run dir); without DIR, from --logdir's latest")
+    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
+                   help="any PPO or env config key; repeatable")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    with cli.quiet_stdout():
+        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, registry
+
+    try:
+        tasks = registry.task_names()
+        if args.task not in tasks:
+            raise cli.UsageError(f"unknown task {args.task!r}; choose from {', '.join(tasks) or '(none registered)'}")
+
+        # Resume: where from, and the run dir that new checkpoints go to.
+        restore_from = None
+        restored_config = None
+        if args.resume is not None:
+            if args.resume is True:
+                if args.logdir is None:
+                    raise cli.UsageError("--resume without DIR needs --logdir (the run to continue)")
+                restore_from = args.logdir
+            else:
+                restore_from = Path(args.resume)
+            try:
+                ckpt_dir = checkpoint.resolve(restore_from)
+            except checkpoint.CheckpointError as e:
+                raise cli.UsageError(str(e)) from None
+            if args.logdir is None:
+                args.logdir = ckpt_dir.parent.parent if ckpt_dir.parent.name == checkpoint.CHECKPOINTS_DIR else ckpt_dir
+            restored_config = json.loads((ckpt_dir / checkpoint.CONFIG_NAME).read_text())
+
+        # PPO config: the preset (or the resumed run's), then the flags, then --set.
+        if restored_config is not None and args.preset is None:
+            import ml_collections
+
+            ppo_cfg = ml_collections.ConfigDict(restored_config["ppo"])
+            env_overrides = dict(restored_config.get("env_overrides", {}))
+            with ppo_cfg.unlocked():
+                ppo_cfg.env = {}  # the resumed run's env overrides already include its preset's
+        else:
+            ppo_cfg = ppo_config_lib.ppo_config(args.task, args.preset or "cpu")
+            env_overrides = {}
+        for flag, key in (("num_envs", "num_envs"), ("num_timesteps", "num_timesteps"), ("seed", "seed")):
+            if getattr(args, flag) is not None:
+                ppo_cfg[key] = getattr(args, flag)
+        env_default = registry.default_config(args.task)
+        if args.image_mode is not None:
+            env_overrides["image_mode"] = args.image_mode
+        if args.image_size is not None:
+            env_overrides["image_size"] = args.image_size
+        for key in ("image_mode", "image_size"):
+            if key in env_overrides and key not in env_default:
+                raise cli.UsageError(f"task {args.task} has no env config key {key!r}")
+        env_settings = cli.split_settings(args.settings, ppo_cfg, env_default)
+        env_overrides.update(cli.coerce_env_settings(env_settings, env_default))
+
+        logdir = args.logdir or Path("runs") / f"{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
+        if restore_from is None and checkpoint.list_checkpoints(logdir):
+            raise cli.UsageError(f"logdir {logdir} already holds checkpoints; pass --resume or another --logdir")
+        # Everything that can be checked before building the env (nothing is written before this passes).
+        driver.prepare_run(args.task, ppo_cfg, env_overrides, None)
+    except (cli.UsageError, driver.ConfigError) as e:
+        return cli.fail(PROG, str(e))
+
+    print(f"training {args.task}: {ppo_cfg.num_envs} envs, {ppo_cfg.num_timesteps:,} steps, "
+          f"{driver.devices_to_use(ppo_cfg)} device(s) ({_backend()}), logdir {logdir}", flush=True)
+    try:
+        result = driver.train(args.task, ppo_cfg, env_overrides, logdir, restore_from=restore_from,
+                              show_progress=not args.no_progress)
+    except driver.ConfigError as e:
+        return cli.fail(PROG, str(e))
+    steady = (f", {result.env_steps_per_s_after_first_epoch:,.0f} after the first epoch"
+              if result.env_steps_per_s_after_first_epoch else "")
+    print(f"done: {result.env_steps:,} env steps in {result.wall_clock_s:.1f} s "
+          f"({result.env_steps_per_s:,.0f} env steps/s overall{steady})")
+    if result.checkpoint is not None:
+        print(f"checkpoint: {result.checkpoint}")
+        print(f"evaluate:   python -m bitouch_mjx.evaluate --checkpoint {logdir}")
+    return 0
+
+
+def _backend() -> str:
+    import jax
+
+    return jax.default_backend()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

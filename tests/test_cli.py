@@ -1,0 +1,110 @@
+"""The command-line tools reject bad input with exit code 2 and one line on stderr, and write nothing."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import fake_env
+from bitouch_mjx import bench, evaluate, train
+
+REPO = Path(__file__).resolve().parent.parent
+fake_env.register()
+
+
+def _run_in_process(main, argv, capsys) -> tuple[int, str]:
+    try:
+        code = main(argv)
+    except SystemExit as e:  # argparse's own errors
+        code = e.code
+    return code, capsys.readouterr().err
+
+
+def _assert_one_line(err: str) -> None:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err and "error:" in lines[0]
+
+
+@pytest.mark.parametrize("argv", [
+    ["--task", "no_such_task"],
+    ["--num-envs", "0"],
+    ["--num-envs", "-8"],
+    ["--num-envs", "eight"],
+    ["--num-timesteps", "0"],
+    ["--image-size", "0"],
+    ["--preset", "gpu"],
+    ["--set", "no_such_key=1"],
+    ["--set", "num_envs=abc"],
+    ["--set", "missing_equals_sign"],
+    ["--set", "speed_per_step=fast"],  # an env key with a value of the wrong type
+    ["--set", "batch_size=7"],  # 7 x 4 minibatches is not a multiple of 32 envs
+    ["--resume"],  # resume needs the run: --logdir or a DIR
+], ids=lambda a: " ".join(a))
+def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path):
+    code, err = _run_in_process(train.main, ["--task", fake_env.FAKE_TASK, "--logdir", str(tmp_path / "run"),
+                                             *argv], capsys)
+    assert code == 2
+    _assert_one_line(err)
+    assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_train_refuses_a_logdir_with_checkpoints_and_leaves_it_as_it_was(tmp_path, capsys):
+    run = tmp_path / "run"
+    ckpt = run / "checkpoints" / "000000001000"
+    (ckpt / "params").mkdir(parents=True)
+    (ckpt / "config.json").write_text("{}")
+    (run / "notes.txt").write_text("keep me")
+    before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
+    code, err = _run_in_process(train.main, ["--task", fake_env.FAKE_TASK, "--logdir", str(run)], capsys)
+    assert code == 2 and "already holds checkpoints" in err
+    _assert_one_line(err)
+    code, err = _run_in_process(train.main, ["--task", fake_env.FAKE_TASK, "--logdir", str(run),
+                                             "--num-envs", "0"], capsys)
+    assert code == 2
+    assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
+
+
+@pytest.mark.parametrize("make_argv", [
+    lambda d: ["--checkpoint", str(d / "missing")],
+    lambda d: ["--checkpoint", str(d)],  # exists, holds no checkpoint
+    lambda d: ["--checkpoint", str(d), "--episodes", "0"],
+    lambda d: [],  # --checkpoint is required
+], ids=["missing", "not-a-checkpoint", "zero-episodes", "no-checkpoint-flag"])
+def test_evaluate_rejects_bad_input_with_one_line_and_exit_2(make_argv, capsys, tmp_path):
+    code, err = _run_in_process(evaluate.main, make_argv(tmp_path), capsys)
+    assert code == 2
+    _assert_one_line(err)
+
+
+def test_bench_rejects_an_unknown_task(capsys):
+    code, err = _run_in_process(bench.main, ["--tasks", "no_such_task", "--no-train"], capsys)
+    assert code == 2
+    _assert_one_line(err)
+
+
+@pytest.mark.parametrize("argv", [
+    ["-m", "bitouch_mjx.train", "--task", "no_such_task"],
+    ["-m", "bitouch_mjx.evaluate", "--checkpoint", "/no/such/dir"],
+], ids=["train", "evaluate"])
+def test_the_real_processes_exit_2_with_one_line_and_no_traceback(argv):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, *argv], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    _assert_one_line(proc.stderr)
+
+
+def test_a_nested_env_key_reaches_make_as_its_whole_section():
+    from bitouch_mjx.ppo import cli, config, driver
+
+    cfg = config.ppo_config(fake_env.FAKE_TASK)
+    env_default = fake_env.default_config()
+    env_settings = cli.split_settings([("reward_config.scales.distance", "2.5"), ("learning_rate", "1e-3")],
+                                      cfg, env_default)
+    overrides, _ = driver.build_env_config(fake_env.FAKE_TASK, cfg, cli.coerce_env_settings(env_settings, env_default))
+    assert cfg.learning_rate == 1e-3
+    assert overrides["reward_config"] == {"scales": {"distance": 2.5}}
+    assert fake_env.make(**overrides).config.reward_config.scales.distance == 2.5

@@ -1,0 +1,285 @@
+"""PPO networks, checkpoints, driver and the train → evaluate path, on the cheap fake env (no MJX)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fake_env
+from tiny import TINY_NET, TINY_SETTINGS
+from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks
+
+TESTS_DIR = Path(__file__).resolve().parent
+REPO = TESTS_DIR.parent
+OBS_SIZE = {"tactile": (2, 16, 16), "proprio": (6,), "privileged": (3,)}
+
+fake_env.register()
+
+
+def _obs(key, batch=5):
+    k1, k2, k3 = jax.random.split(key, 3)
+    return {
+        "tactile": jax.random.uniform(k1, (batch,) + OBS_SIZE["tactile"]),
+        "proprio": jax.random.normal(k2, (batch,) + OBS_SIZE["proprio"]),
+        "privileged": jax.random.normal(k3, (batch,) + OBS_SIZE["privileged"]),
+    }
+
+
+@pytest.fixture(scope="module")
+def tiny_nets():
+    nets = networks.make_ppo_networks(OBS_SIZE, 4, **TINY_NET)
+    kp, kv = jax.random.split(jax.random.PRNGKey(0))
+    return nets, nets.policy_network.init(kp), nets.value_network.init(kv)
+
+
+def test_policy_outputs_one_loc_and_scale_per_action_dimension(tiny_nets):
+    nets, policy_params, value_params = tiny_nets
+    obs = _obs(jax.random.PRNGKey(1))
+    policy = jax.jit(lambda o: nets.policy_network.apply(None, policy_params, o))
+    logits = policy(obs)
+    assert logits.shape == (5, 2 * 4)  # tanh-normal: loc and pre-softplus scale per action
+    assert jax.jit(lambda o: nets.value_network.apply(None, value_params, o))(obs).shape == (5,)
+    single = jax.tree_util.tree_map(lambda x: x[0], obs)
+    assert policy(single).shape == (8,)
+    action = nets.parametric_action_distribution.mode(logits)
+    assert action.shape == (5, 4) and bool(jnp.all(jnp.abs(action) <= 1.0))
+
+
+def test_normal_distribution_policy_gives_mean_and_std():
+    nets = networks.make_ppo_networks(OBS_SIZE, 4, distribution_type="normal", **TINY_NET)
+    params = nets.policy_network.init(jax.random.PRNGKey(0))
+    mean, std = jax.jit(lambda o: nets.policy_network.apply(None, params, o))(_obs(jax.random.PRNGKey(1)))
+    assert mean.shape == std.shape == (5, 4)
+
+
+def test_critic_sees_privileged_and_the_policy_does_not(tiny_nets):
+    nets, policy_params, value_params = tiny_nets
+    obs = _obs(jax.random.PRNGKey(2))
+    other = dict(obs, privileged=obs["privileged"] + 3.0)
+    value = jax.jit(lambda o: nets.value_network.apply(None, value_params, o))
+    policy = jax.jit(lambda o: nets.policy_network.apply(None, policy_params, o))
+    v0, v1 = value(obs), value(other)
+    assert float(jnp.max(jnp.abs(v0 - v1))) > 1e-4
+    p0, p1 = policy(obs), policy(other)
+    np.testing.assert_array_equal(np.asarray(p0), np.asarray(p1))
+
+
+def test_the_two_sensors_share_one_encoder():
+    enc = networks.TactileEncoder((4,), (4,), (4,), 8)
+    images = jax.random.uniform(jax.random.PRNGKey(3), (3, 2, 16, 16))
+    params = jax.jit(enc.init)(jax.random.PRNGKey(0), images)
+    apply = jax.jit(enc.apply)
+    features = apply(params, images)
+    swapped = apply(params, images[:, ::-1])
+    assert features.shape == (3, 16)
+    np.testing.assert_allclose(np.asarray(swapped), np.asarray(jnp.concatenate([features[:, 8:], features[:, :8]], -1)),
+                               rtol=1e-6)
+
+
+def test_a_patch_layer_is_a_convolution_whose_kernel_equals_its_stride():
+    from flax import linen
+
+    x = jax.random.uniform(jax.random.PRNGKey(7), (3, 16, 16, 2))
+    kernel = jax.random.normal(jax.random.PRNGKey(8), (4, 4, 2, 5))
+    conv = linen.Conv(5, (4, 4), strides=(4, 4), padding="VALID", use_bias=False)
+    expected = conv.apply({"params": {"kernel": kernel}}, x)
+    patches = networks.patchify(x, 4)  # (3, 4, 4, 4·4·2)
+    np.testing.assert_allclose(np.asarray(patches @ kernel.reshape(-1, 5)), np.asarray(expected), rtol=1e-5,
+                               atol=1e-5)
+
+
+def test_tactile_is_left_out_of_the_running_statistics():
+    agent = networks.agent_observation_size(OBS_SIZE)
+    assert networks.TACTILE_OBS_KEY in agent and networks.TACTILE_OBS_KEY.startswith("pixels/")
+
+
+def test_checkpoint_round_trip_gives_identical_actions(tmp_path, tiny_nets):
+    nets, policy_params, value_params = tiny_nets
+    from brax.training.acme import running_statistics, specs
+
+    stats = running_statistics.init_state({"privileged": specs.Array((3,), np.dtype("float32")),
+                                           "proprio": specs.Array((6,), np.dtype("float32"))})
+    batch = {"privileged": jax.random.normal(jax.random.PRNGKey(4), (64, 3)) * 2 + 1,
+             "proprio": jax.random.normal(jax.random.PRNGKey(5), (64, 6)) * 3 - 2}
+    stats = jax.jit(running_statistics.update)(stats, batch)
+    run_config = dict(task=fake_env.FAKE_TASK, observation_size=networks.agent_observation_size(OBS_SIZE),
+                      action_size=4, normalize_observations=True,
+                      network=networks.normalised_network_config(TINY_NET), step=123)
+    run_config = json.loads(json.dumps(run_config))
+    params = (stats, policy_params, value_params)
+    checkpoint.save(tmp_path / "ckpt", params, run_config)
+    policy, loaded_config = checkpoint.load_policy(tmp_path / "ckpt")
+    assert loaded_config["step"] == 123
+
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    nets_norm = checkpoint.build_networks(run_config)
+    original = jax.jit(ppo_networks.make_inference_fn(nets_norm)(params, deterministic=True))
+    obs = _obs(jax.random.PRNGKey(6), batch=16)
+    a0, _ = original(obs, jax.random.PRNGKey(0))
+    a1, _ = policy(obs, jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(a0), np.asarray(a1))
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.save(tmp_path / "ckpt", params, run_config)  # never overwrites
+
+
+def test_bad_sizes_and_divisibility_are_config_errors():
+    cfg = config.ppo_config(fake_env.FAKE_TASK)
+    cfg.num_envs = 0
+    with pytest.raises(driver.ConfigError, match="num-envs must be positive"):
+        driver.check_config(cfg)
+    cfg = config.ppo_config(fake_env.FAKE_TASK)
+    cfg.num_envs = 48  # 64 x 4 = 256 trajectories per update is not a multiple of 48
+    with pytest.raises(driver.ConfigError, match="multiple of num-envs"):
+        driver.check_config(cfg)
+    with pytest.raises(driver.ConfigError, match="unknown env config key"):
+        driver.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
+
+
+def test_compat_shim_replicates_onto_every_device():
+    compat.apply()
+    compat.apply()  # idempotent
+    tree = {"a": np.arange(3.0), "b": np.uint32(7)}
+    out = jax.device_put_replicated(tree, jax.local_devices())
+    n = jax.local_device_count()
+    assert out["a"].shape == (n, 3) and out["b"].shape == (n,) and out["b"].dtype == np.uint32
+
+
+# --- end to end: train CLI → checkpoint → evaluate CLI (in process) ------------------------------------
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    from bitouch_mjx import train
+
+    logdir = tmp_path_factory.mktemp("run") / "fake"
+    rc = train.main(["--task", fake_env.FAKE_TASK, "--num-envs", "8", "--num-timesteps", "4096",
+                     "--image-size", "16", "--logdir", str(logdir), "--no-progress",
+                     *sum((["--set", s] for s in TINY_SETTINGS), [])])
+    assert rc == 0
+    return logdir
+
+
+def test_tiny_training_writes_config_checkpoints_and_tensorboard(trained_run):
+    run_config = json.loads((trained_run / "config.json").read_text())
+    assert run_config["task"] == fake_env.FAKE_TASK and run_config["ppo"]["num_envs"] == 8
+    assert run_config["env_overrides"] == {"image_size": 16}
+    ckpts = checkpoint.list_checkpoints(trained_run)
+    assert [int(p.name) for p in ckpts] == [2048, 4096]
+    assert list(trained_run.glob("events.out.tfevents.*"))
+    summary = json.loads((trained_run / "train_summary.json").read_text())
+    assert summary["env_steps"] == 4096 and summary["env_steps_per_s"] > 0
+    assert "perf/env_steps_per_s" in summary["last_scalars"]
+    ckpt = checkpoint.load(trained_run)
+    assert ckpt.step == 4096
+    assert set(ckpt.params[0].mean) == {"proprio", "privileged"}  # images are never normalised
+
+
+def test_evaluate_loads_the_run_and_prints_finite_metrics(trained_run, tmp_path, capsys):
+    from bitouch_mjx import evaluate
+
+    out_json = tmp_path / "eval.json"
+    video = tmp_path / "episode.gif"
+    rc = evaluate.main(["--checkpoint", str(trained_run), "--episodes", "3", "--json", str(out_json),
+                        "--video", str(video)])
+    assert rc == 0
+    stdout = capsys.readouterr().out
+    assert "| fake_touch | 3 |" in stdout and "final_error_mm" in stdout and "±" in stdout
+    data = json.loads(out_json.read_text())
+    assert data["episodes"] == 3 and data["step"] == 4096
+    assert set(data["metrics"]) == {"final_error_mm", "success"}
+    assert all(np.isfinite(v["mean"]) and np.isfinite(v["std"]) for v in data["metrics"].values())
+    assert video.stat().st_size > 0
+
+
+def test_resume_continues_the_step_count_and_keeps_old_checkpoints(trained_run):
+    from bitouch_mjx import train
+
+    before = {p.name: (p / "config.json").read_text() for p in checkpoint.list_checkpoints(trained_run)}
+    rc = train.main(["--task", fake_env.FAKE_TASK, "--logdir", str(trained_run), "--resume",
+                     "--num-timesteps", "2048", "--no-progress", "--set", "num_evals=2"])
+    assert rc == 0
+    after = {p.name: p for p in checkpoint.list_checkpoints(trained_run)}
+    assert set(before) < set(after) and max(int(n) for n in after) == 4096 + 2048
+    assert all((after[n] / "config.json").read_text() == text for n, text in before.items())
+    assert json.loads((trained_run / "config.json").read_text())["resumed_from"] is None
+
+
+# --- every local device: two CPU devices in a subprocess ------------------------------------------------
+
+def _subprocess_env(device_count: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={device_count}"
+    env["PYTHONPATH"] = os.pathsep.join([str(TESTS_DIR), str(REPO), env.get("PYTHONPATH", "")])
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:
+        env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+        env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+        env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    return env
+
+
+def test_training_uses_both_of_two_cpu_devices(tmp_path):
+    script = textwrap.dedent(f"""
+        import contextlib, io, json, sys
+        import jax
+        import fake_env
+        fake_env.register()
+        from bitouch_mjx import train
+        from bitouch_mjx.ppo import checkpoint
+        settings = sum((["--set", s] for s in {TINY_SETTINGS!r}), [])
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            bad = train.main(["--task", "fake_touch", "--num-envs", "7", "--logdir", {str(tmp_path / 'bad')!r},
+                              "--no-progress", *settings])
+        ok = train.main(["--task", "fake_touch", "--num-envs", "8", "--num-timesteps", "2048", "--image-size", "16",
+                         "--logdir", {str(tmp_path / 'run')!r}, "--no-progress", *settings])
+        ckpt = checkpoint.load({str(tmp_path / 'run')!r})
+        print("RESULT " + json.dumps(dict(devices=jax.local_device_count(), bad=bad, bad_err=err.getvalue(), ok=ok,
+                                          step=ckpt.step, used=ckpt.config["devices"])))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], env=_subprocess_env(2), cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT "))[7:])
+    assert result["devices"] == 2 and result["used"] == 2
+    assert result["bad"] == 2
+    assert len(result["bad_err"].strip().splitlines()) == 1 and "divisible by the 2 local devices" in result["bad_err"]
+    assert not (tmp_path / "bad").exists()
+    assert result["ok"] == 0 and result["step"] == 2048
+
+
+def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
+    env = fake_env.make(image_size=8)
+    wrapped = driver.make_wrap_env_fn(("final_error_mm", "success"))(env, episode_length=3)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    first_goal = np.asarray(state.info["goal"])
+    step = jax.jit(wrapped.step)
+    for _ in range(3):
+        state = step(state, jnp.zeros((4, 4)))
+    assert np.all(np.asarray(state.done) == 1)  # the step that ends an episode returns the next one's start
+    assert not np.any(np.isclose(np.asarray(state.info["goal"]), first_goal))
+    state = step(state, jnp.zeros((4, 4)))
+    assert np.all(np.asarray(state.info["steps"]) == 1)
+    assert networks.TACTILE_OBS_KEY in state.obs and "tactile" not in state.obs
+
+
+def test_a_non_finite_observation_is_zeroed_and_counted():
+    class NaNEnv(fake_env.FakeTouchEnv):
+        def step(self, state, action):
+            state = super().step(state, action)
+            return state.replace(obs=dict(state.obs, proprio=state.obs["proprio"].at[0].set(jnp.nan)))
+
+    wrapped = driver.AgentObservationWrapper(NaNEnv(image_size=8))
+    state = jax.jit(wrapped.reset)(jax.random.PRNGKey(0))
+    assert float(state.metrics[driver.NONFINITE_METRIC]) == 0.0
+    state = jax.jit(wrapped.step)(state, jnp.zeros(4))
+    assert float(state.metrics[driver.NONFINITE_METRIC]) == 1.0
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(state.obs))

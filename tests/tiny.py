@@ -1,0 +1,11 @@
+"""PPO settings small enough to compile in seconds on a 2-core CPU, shared by the training tests."""
+TINY_NET = dict(tactile_channels=(4,), tactile_kernel_sizes=(4,), tactile_strides=(4,), tactile_feature_size=8,
+                proprio_hidden_sizes=(16,), privileged_hidden_sizes=(8,), policy_hidden_sizes=(32,),
+                value_hidden_sizes=(32,))
+# As train.py --set arguments: 8 x 4 trajectories of 8 steps = 256 env steps per update, 2 epochs.
+TINY_SETTINGS = [f"network.{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in TINY_NET.items()] + [
+    "batch_size=8", "num_minibatches=4", "unroll_length=8", "num_evals=3", "num_updates_per_batch=2"]
+
+
+def set_args(settings=TINY_SETTINGS) -> list[str]:
+    return sum((["--set", s] for s in settings), [])
