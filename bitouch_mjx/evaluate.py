@@ -38,9 +38,10 @@ def build_parser() -> cli.OneLineParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with cli.quiet_stdout():
+        import ml_collections
         import numpy as np
 
-        from bitouch_mjx.ppo import checkpoint, driver, evaluation, registry
+        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, evaluation, registry
 
     try:
         try:
@@ -54,14 +55,16 @@ def main(argv: list[str] | None = None) -> int:
         overrides = dict(ckpt.config.get("env_overrides", {}))
         for key, raw in args.settings:
             key = key[4:] if key.startswith("env.") else key
-            if not _has(env_default, key):
+            if not ppo_config_lib.has_path(env_default, key):
                 raise cli.UsageError(f"unknown env config key {key!r}")
             overrides.update(cli.coerce_env_settings({key: raw}, env_default))
+        # The training run's overrides, then --set, resolved as train does (dotted keys → their section).
+        overrides, _ = driver.build_env_config(task, ml_collections.ConfigDict(dict(env={})), overrides)
         try:
-            env = registry.make(task, **_nest(overrides, env_default))
+            env = registry.make(task, **overrides)
         except (ValueError, KeyError, TypeError) as e:
             raise cli.UsageError(f"cannot build env {task} with {overrides}: {e}") from None
-    except cli.UsageError as e:
+    except (cli.UsageError, driver.ConfigError) as e:
         return cli.fail(PROG, str(e))
 
     episodes = args.episodes or int(getattr(env, "eval_episodes", 0) or DEFAULT_EPISODES)
@@ -98,34 +101,6 @@ def main(argv: list[str] | None = None) -> int:
     if not finite:
         print(f"{PROG}: warning: some metrics are not finite", file=sys.stderr)
     return 0
-
-
-def _has(cfg, key: str) -> bool:
-    from bitouch_mjx.ppo import config as ppo_config_lib
-
-    return ppo_config_lib.has_path(cfg, key)
-
-
-def _nest(overrides: dict, env_default) -> dict:
-    """Dotted keys → their top-level section, as driver.build_env_config passes them to make()."""
-    import ml_collections
-
-    flat = {k: v for k, v in overrides.items() if "." not in k}
-    dotted = {k: v for k, v in overrides.items() if "." in k}
-    if dotted:
-        cfg = ml_collections.ConfigDict(env_default.to_dict())
-        for top, value in flat.items():
-            if isinstance(value, dict) and top in cfg:
-                cfg[top] = value
-        for key, value in dotted.items():
-            *parents, leaf = key.split(".")
-            node = cfg
-            for p in parents:
-                node = node[p]
-            node[leaf] = value
-            top = parents[0]
-            flat[top] = cfg[top].to_dict()
-    return flat
 
 
 if __name__ == "__main__":

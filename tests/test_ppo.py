@@ -283,3 +283,18 @@ def test_a_non_finite_observation_is_zeroed_and_counted():
     state = jax.jit(wrapped.step)(state, jnp.zeros(4))
     assert float(state.metrics[driver.NONFINITE_METRIC]) == 1.0
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(state.obs))
+
+
+def test_evaluate_applies_env_settings_on_top_of_the_runs(trained_run, capsys):
+    from bitouch_mjx import evaluate
+
+    rc = evaluate.main(["--checkpoint", str(trained_run), "--episodes", "2", "--set", "episode_length=5",
+                        "--set", "reward_config.scales.distance=0"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    data = json.loads(out[out.index("{"):])
+    assert data["episode_length"]["values"] == [5, 5]  # --set episode_length reached the env
+    assert data["episode_reward"]["values"] == [0.0, 0.0]  # distance weight 0: no reward at all
+    assert evaluate.main(["--checkpoint", str(trained_run), "--set", "no_such_key=1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "unknown env config key" in err
