@@ -392,7 +392,8 @@ def train(task: str,
     if env is None:
         env = _make_env(task, overrides)
     final_metrics = eval_metric_names(env)
-    env_metrics = tuple(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).metrics.keys()) + (NONFINITE_METRIC,)
+    reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
+    env_metrics = tuple(reset_shape.metrics.keys()) + (NONFINITE_METRIC,)
     headline = headline_metric(env)
     episode_length = int(getattr(getattr(env, "config", None), "episode_length", 0) or env_config.get("episode_length", 0))
     if episode_length <= 0:
@@ -406,7 +407,7 @@ def train(task: str,
 
     ndev = devices_to_use(ppo_cfg)
     step_offset = restored.step if restored is not None else 0
-    obs_shapes = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+    obs_shapes = reset_shape.obs
     observation_size = networks.agent_observation_size({k: v.shape for k, v in obs_shapes.items()})
     run_config = _jsonable(dict(
         task=task,
