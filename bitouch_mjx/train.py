@@ -31,6 +31,8 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--num-envs", type=cli.positive_int, help="parallel envs (a multiple of the device count)")
     p.add_argument("--num-timesteps", type=cli.positive_int, help="env steps to train for")
     p.add_argument("--seed", type=cli.non_negative_int)
+    p.add_argument("--max-minutes", type=cli.positive_float,
+                   help="wall-clock budget: stop after the first epoch that ends past it (its checkpoint is kept)")
     p.add_argument("--logdir", type=Path, help="run directory (default runs/TASK-DATE-TIME)")
     p.add_argument("--image-mode", help="env image_mode (e.g. depth, indentation)")
     p.add_argument("--image-size", type=cli.positive_int, help="tactile image side in pixels")
@@ -74,14 +76,17 @@ def main(argv: list[str] | None = None) -> int:
         if restored_config is not None and args.preset is None:
             import ml_collections
 
-            ppo_cfg = ml_collections.ConfigDict(restored_config["ppo"])
+            # Keys added since the checkpoint was written take their defaults.
+            ppo_cfg = ml_collections.ConfigDict(
+                {**ppo_config_lib.ppo_config(args.task, "cpu").to_dict(), **restored_config["ppo"]})
             env_overrides = dict(restored_config.get("env_overrides", {}))
             with ppo_cfg.unlocked():
                 ppo_cfg.env = {}  # the resumed run's env overrides already include its preset's
         else:
             ppo_cfg = ppo_config_lib.ppo_config(args.task, args.preset or "cpu")
             env_overrides = {}
-        for flag, key in (("num_envs", "num_envs"), ("num_timesteps", "num_timesteps"), ("seed", "seed")):
+        for flag, key in (("num_envs", "num_envs"), ("num_timesteps", "num_timesteps"), ("seed", "seed"),
+                          ("max_minutes", "max_minutes")):
             if getattr(args, flag) is not None:
                 ppo_cfg[key] = getattr(args, flag)
         env_default = registry.default_config(args.task)
@@ -112,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         return cli.fail(PROG, str(e))
     steady = (f", {result.env_steps_per_s_after_first_epoch:,.0f} after the first epoch"
               if result.env_steps_per_s_after_first_epoch else "")
+    if result.stopped_by_time_limit:
+        print(f"stopped by --max-minutes {ppo_cfg.max_minutes:g} before {ppo_cfg.num_timesteps:,} steps")
     print(f"done: {result.env_steps:,} env steps in {result.wall_clock_s:.1f} s "
           f"({result.env_steps_per_s:,.0f} env steps/s overall{steady})")
     if result.checkpoint is not None:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import fake_env
-from tiny import TINY_NET, TINY_SETTINGS
+from tiny import TINY_NET, TINY_SETTINGS, set_args
 from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks
 
 TESTS_DIR = Path(__file__).resolve().parent
@@ -298,3 +298,28 @@ def test_evaluate_applies_env_settings_on_top_of_the_runs(trained_run, capsys):
     assert evaluate.main(["--checkpoint", str(trained_run), "--set", "no_such_key=1"]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "unknown env config key" in err
+
+
+def test_max_minutes_stops_after_the_first_epoch_past_it_and_keeps_its_checkpoint(tmp_path, capsys):
+    from bitouch_mjx import train
+
+    logdir = tmp_path / "timed"
+    # num_evals=3: epochs end at 2048 and 4096 steps; a tiny budget is past by the first one.
+    rc = train.main(["--task", fake_env.FAKE_TASK, "--num-envs", "8", "--num-timesteps", "4096",
+                     "--image-size", "16", "--logdir", str(logdir), "--no-progress", "--max-minutes", "1e-6",
+                     *set_args()])
+    assert rc == 0
+    assert "stopped by --max-minutes" in capsys.readouterr().out
+    assert [int(p.name) for p in checkpoint.list_checkpoints(logdir)] == [2048]
+    summary = json.loads((logdir / "train_summary.json").read_text())
+    assert summary["stopped_by_time_limit"] is True and summary["env_steps"] == 2048
+    lines = [json.loads(line) for line in (logdir / "metrics.jsonl").read_text().splitlines()]
+    assert any(line["step"] == 2048 and "perf/env_steps_per_s" in line for line in lines)
+
+
+def test_max_minutes_must_be_positive():
+    from bitouch_mjx import train
+
+    with pytest.raises(SystemExit) as e:
+        train.main(["--task", fake_env.FAKE_TASK, "--max-minutes", "0"])
+    assert e.value.code == 2

@@ -40,6 +40,7 @@ def _base(preset: str) -> dict[str, Any]:
         max_devices=0,  # 0: every local device; n: at most n (e.g. the 1-GPU half of a scaling test)
         log_training_metrics=True,  # episode metrics of the training rollouts to the bar and tensorboard
         num_eval_episodes=0,  # deterministic episodes run at each checkpoint (0: none)
+        max_minutes=0.0,  # wall-clock budget: stop after the first epoch that ends past it (0: none)
     )
     if preset == "cpu":
         return dict(
@@ -68,8 +69,10 @@ def _base(preset: str) -> dict[str, Any]:
             batch_size=512,
             num_minibatches=16,  # 512 x 16 = 8192 trajectories = 163,840 env steps per update
             num_updates_per_batch=4,
-            num_evals=11,
+            num_evals=21,  # ~1 M steps per epoch: fine enough for --max-minutes to stop close to its budget
             num_eval_episodes=0,
+            learning_rate=5e-4,  # large batches take a larger step than the original's 3e-4
+            entropy_cost=5e-3,
             # H200, 8192 envs, 128² (fake env, so network + PPO only): 'patch' 130 k env steps/s, 'conv' 56 k.
             network=dict(networks.DEFAULT_NETWORK_CONFIG, tactile_encoder="patch"),
             env=dict(image_size=128),

@@ -43,6 +43,11 @@ class ConfigError(ValueError):
     """Bad user input (sizes, divisibility, unknown task or key): the CLIs print it as one line."""
 
 
+class TimeLimitReached(Exception):
+    """Raised at the end of the first epoch past max_minutes (its checkpoint is already written); caught
+    by train(), which then finishes as usual. brax's loop has no stop hook, so an exception is the way out."""
+
+
 @dataclasses.dataclass
 class TrainResult:
     logdir: Path | None
@@ -55,11 +60,13 @@ class TrainResult:
     env_steps_per_s: float  # env_steps / wall_clock_s
     env_steps_per_s_after_first_epoch: float | None  # steady state: excludes compilation
     metrics: dict[str, float]  # the last scalars logged
+    stopped_by_time_limit: bool = False  # max_minutes ended the run before num_timesteps
 
 
 # --- environment wrappers ---------------------------------------------------------------------------
 
 NONFINITE_METRIC = "nonfinite_obs"
+METRICS_NAME = "metrics.jsonl"  # every logged scalar, one JSON object per line, in the run dir
 
 
 class AgentObservationWrapper(Wrapper):
@@ -131,8 +138,9 @@ def check_config(cfg: ml_collections.ConfigDict) -> None:
                 "num_updates_per_batch", "num_evals"):
         if int(cfg[key]) <= 0:
             raise ConfigError(f"{key.replace('_', '-')} must be positive, got {cfg[key]}")
-    if int(cfg.num_eval_episodes) < 0 or int(cfg.max_devices) < 0 or int(cfg.num_resets_per_eval) < 0:
-        raise ConfigError("num-eval-episodes, max-devices and num-resets-per-eval must not be negative")
+    if (int(cfg.num_eval_episodes) < 0 or int(cfg.max_devices) < 0 or int(cfg.num_resets_per_eval) < 0
+            or float(cfg.get("max_minutes", 0.0)) < 0):
+        raise ConfigError("num-eval-episodes, max-devices, num-resets-per-eval and max-minutes must not be negative")
     ndev = devices_to_use(cfg)
     if cfg.num_envs % ndev:
         raise ConfigError(f"num-envs {cfg.num_envs} is not divisible by the {ndev} local devices "
@@ -227,8 +235,9 @@ class ProgressReporter:
 
     def __init__(self, total_steps: int, step_offset: int, logdir: Path | None, headline: str | None,
                  env_metrics: tuple[str, ...], final_metrics: tuple[str, ...], show_progress: bool,
-                 user_fn: ProgressFn | None):
+                 user_fn: ProgressFn | None, time_limit_s: float = 0.0):
         self.total_steps = total_steps
+        self.time_limit_s = time_limit_s
         self.step_offset = step_offset
         self.headline = headline
         self.env_metrics = set(env_metrics)
@@ -251,6 +260,18 @@ class ProgressReporter:
             from tensorboardX import SummaryWriter
 
             self.writer = SummaryWriter(str(logdir))
+            self.metrics_path = logdir / METRICS_NAME
+
+    def _write(self, global_step: int, scalars: Mapping[str, float]) -> None:
+        if self.writer is None or not scalars:
+            return
+        for key, value in scalars.items():
+            self.writer.add_scalar(key, float(value), global_step)
+        self.writer.flush()
+        # The same scalars as JSON lines, for notebooks and scripts that do not read tensorboard files.
+        with open(self.metrics_path, "a") as f:
+            f.write(json.dumps({"step": global_step, "time_s": round(time.time() - self.start_time, 3),
+                                **{k: float(v) for k, v in scalars.items()}}) + "\n")
 
     def _advance(self, step: int) -> None:
         step = min(step, self.total_steps)
@@ -263,6 +284,11 @@ class ProgressReporter:
             self._report(int(step), metrics)
         except Exception as e:  # noqa: BLE001 - a logging failure must not kill (or hang) a training run
             print(f"warning: progress reporting failed: {e!r}")
+        # Only at an epoch's end: brax calls this on the host then, after the epoch's checkpoint.
+        epoch_end = any(k.startswith("training/") for k in metrics)
+        if (epoch_end and self.time_limit_s > 0 and 0 < step < self.total_steps
+                and time.time() - self.start_time >= self.time_limit_s):
+            raise TimeLimitReached(step)
 
     def _report(self, step: int, metrics: Mapping[str, Any]) -> None:
         now = time.time()
@@ -296,10 +322,7 @@ class ProgressReporter:
                 self.first_epoch_end = (now, step)
             self.last_epoch_time, self.last_epoch_step = now, step
         global_step = self.step_offset + step
-        if self.writer is not None:
-            for key, value in scalars.items():
-                self.writer.add_scalar(key, value, global_step)
-            self.writer.flush()
+        self._write(global_step, scalars)
         self.last_scalars.update(scalars)
         self._advance(step)
         if self.bar is not None:
@@ -319,10 +342,7 @@ class ProgressReporter:
     def log_scalars(self, step: int, scalars: Mapping[str, float]) -> None:
         """Extra scalars (e.g. checkpoint evaluations) at this run's env step `step`."""
         self.last_scalars.update(scalars)
-        if self.writer is not None:
-            for key, value in scalars.items():
-                self.writer.add_scalar(key, float(value), self.step_offset + step)
-            self.writer.flush()
+        self._write(self.step_offset + step, scalars)
         if self.user_fn is not None:
             self.user_fn(self.step_offset + step, dict(scalars))
 
@@ -432,13 +452,15 @@ def train(task: str,
 
     total = planned_env_steps(ppo_cfg)
     reporter = ProgressReporter(total, step_offset, logdir, headline, env_metrics, final_metrics, show_progress,
-                                progress_fn)
+                                progress_fn, time_limit_s=60.0 * float(ppo_cfg.get("max_minutes", 0.0)))
     last_ckpt: list[Path] = []
+    last_params: list[tuple[Callable, Any]] = []  # (make_policy, params) of the last epoch, for a timed stop
     eval_runner: list[evaluation.EpisodeRunner] = []  # built at the first checkpoint: needs make_policy
 
     def policy_params_fn(current_step: int, make_policy, params) -> None:
         if current_step == 0:
             return
+        last_params[:] = [(make_policy, params)]
         if logdir is not None:
             global_step = step_offset + int(current_step)
             ckpt_dir = logdir / checkpoint.CHECKPOINTS_DIR / f"{global_step:012d}"
@@ -481,8 +503,12 @@ def train(task: str,
         restore_params=restore_params,
     )
     start = time.time()
+    stopped = False
     try:
         make_policy, params, _ = brax_ppo.train(env, **kwargs)
+    except TimeLimitReached:
+        stopped = True
+        make_policy, params = last_params[-1]
     finally:
         reporter.close()
     wall = time.time() - start
@@ -497,11 +523,11 @@ def train(task: str,
             env_steps=steps, total_env_steps=step_offset + steps, wall_clock_s=wall,
             env_steps_per_s=steps / wall if wall > 0 else None,
             env_steps_per_s_after_first_epoch=steady, devices=ndev, backend=jax.default_backend(),
-            checkpoint=str(last_ckpt[-1]) if last_ckpt else None, last_scalars=summary)), indent=2, sort_keys=True))
+            stopped_by_time_limit=stopped, checkpoint=str(last_ckpt[-1]) if last_ckpt else None, last_scalars=summary)), indent=2, sort_keys=True))
     return TrainResult(logdir=logdir, checkpoint=last_ckpt[-1] if last_ckpt else None, make_policy=make_policy,
                        params=params, env_steps=steps, total_env_steps=step_offset + steps, wall_clock_s=wall,
                        env_steps_per_s=steps / wall if wall > 0 else 0.0,
-                       env_steps_per_s_after_first_epoch=steady, metrics=summary)
+                       env_steps_per_s_after_first_epoch=steady, metrics=summary, stopped_by_time_limit=stopped)
 
 
 def _versions() -> dict[str, str]:

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Full-preset training runs on the GPU machine, each followed by its evaluation in the background (so the
+# next training starts at once); then what is small enough to come back is packed as $OUT/runs.tgz.
+#   BUDGET_S=570 bash benchmarks/gpu_session.sh 'NAME TASK MINUTES EPISODES [train flags...]' ...
+# EPISODES 0: no evaluation (e.g. a curriculum's first stage). Flags with --resume continue run NAME.
+# EVAL_FLAGS_<NAME>, if set, is added to that run's evaluate command (e.g. "--set perturbation_count=1,6").
+# Everything is fitted into BUDGET_S seconds (a device call's limit is 600): a training gets at most what is
+# left less a reserve for its evaluation and the packing; a hard timeout backs each step up.
+set -u
+out=${OUT:-out}
+budget=${BUDGET_S:-570}
+reserve=75
+mkdir -p "$out/runs"
+{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  python -c "import jax, flax, brax, mujoco; print(jax.__version__, flax.__version__, brax.__version__, mujoco.__version__, jax.devices())"
+} > "$out/gpu.txt" 2>&1
+for spec in "$@"; do
+  read -r name task minutes episodes flags <<< "$spec"
+  run="$out/runs/$name"
+  left=$((budget - SECONDS - reserve))
+  if [ "$left" -lt 90 ]; then echo "== skip $name: ${left}s left" | tee -a "$out/session.log"; continue; fi
+  minutes=$(python -c "print(round(min($minutes, ($left - 40) / 60), 2))")
+  echo "== $(date +%T) t=${SECONDS}s train $name $task ${minutes}min $flags" | tee -a "$out/session.log"
+  # shellcheck disable=SC2086
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.8 timeout "$left" python -m bitouch_mjx.train --task "$task" --preset full \
+    --max-minutes "$minutes" --logdir "$run" --no-progress $flags >> "$out/$name.log" 2>&1
+  echo "== $(date +%T) t=${SECONDS}s trained $name rc=$?" | tee -a "$out/session.log"
+  tail -n 3 "$out/$name.log"
+  [ "$episodes" -gt 0 ] || continue
+  var="EVAL_FLAGS_$name"
+  # shellcheck disable=SC2086
+  XLA_PYTHON_CLIENT_PREALLOCATE=false timeout $((budget - SECONDS - 20)) python -m bitouch_mjx.evaluate \
+    --checkpoint "$run" --episodes "$episodes" --json "$run/eval.json" ${!var:-} >> "$out/$name.eval.log" 2>&1 &
+done
+wait
+echo "== $(date +%T) t=${SECONDS}s evaluations done" | tee -a "$out/session.log"
+for f in "$out"/*.eval.log; do [ -e "$f" ] && { echo "-- $f"; grep '^|' "$f"; }; done
+cd "$out" || exit 1
+for r in runs/*/; do  # each run's latest checkpoint only: all of them would not fit what comes back
+  ls -d "$r"checkpoints/*/ 2>/dev/null | sort | head -n -1 | xargs -r rm -rf
+done
+tar czf runs.tgz runs ./*.log gpu.txt && rm -rf runs && ls -la
