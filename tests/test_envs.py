@@ -109,6 +109,25 @@ def test_bi_reorient_reward_terms():
     assert r == pytest.approx(2 * -0.01 - 1.0 - 2 * 1.0 - 3 * 0.01 - 2.0, abs=1e-4)
 
 
+def test_bi_reorient_progress_is_the_angle_turned_towards_the_goal():
+    deg = np.pi / 180
+    assert bi_reorient.rotation_progress(60 * deg, 0.0, 10 * deg) == pytest.approx(10 * deg, abs=1e-6)
+    assert bi_reorient.rotation_progress(-60 * deg, 0.0, 10 * deg) == pytest.approx(-10 * deg, abs=1e-6)
+    # Overshooting by 5° after being 5° short is no progress; angles wrap at ±180°.
+    assert bi_reorient.rotation_progress(60 * deg, 55 * deg, 65 * deg) == pytest.approx(0.0, abs=1e-6)
+    assert bi_reorient.rotation_progress(175 * deg, -175 * deg, 179 * deg) == pytest.approx(6 * deg, abs=1e-5)
+
+
+def test_bi_push_progress_is_the_distance_gained_on_the_last_goal():
+    from bitouch_mjx.envs.geometry import distance_progress
+
+    goal = jnp.array([0.30, 0.0])
+    assert distance_progress(goal, jnp.array([0.0, 0.0]), jnp.array([0.01, 0.0])) == pytest.approx(0.01, abs=1e-7)
+    # 3-4-5: from 0.5 m to 0.4 m away is 0.1 m gained; sideways on a circle around the goal gains nothing.
+    assert distance_progress(jnp.zeros(2), jnp.array([0.3, 0.4]), jnp.array([0.4, 0.0])) == pytest.approx(0.1, abs=1e-6)
+    assert distance_progress(jnp.zeros(2), jnp.array([0.3, 0.4]), jnp.array([0.4, 0.3])) == pytest.approx(0.0, abs=1e-6)
+
+
 def test_bi_gather_rewards_and_gum_geometry():
     scales = dict(gather=1.0, tip_alignment=1.0, contact_point=1.0, subgoal=1.0, line_alignment=1.0)
     p_o = jnp.array([[-0.1, 0.0], [0.1, 0.0]])

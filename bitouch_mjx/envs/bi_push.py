@@ -10,7 +10,7 @@ import ml_collections
 import numpy as np
 
 from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
-from bitouch_mjx.envs.geometry import cosine_distance, nearest_face_angle
+from bitouch_mjx.envs.geometry import cosine_distance, distance_progress, nearest_face_angle
 from bitouch_mjx.models.scene import ObjectSpec
 
 
@@ -33,6 +33,11 @@ def default_config() -> ml_collections.ConfigDict:
         orientation=1.0,  # w2: bar yaw to the goal's path tangent, S(θg, θo)
         tip_alignment=1.0,  # w3: each sensor normal to the bar's back face, Σ S(θei, θo)
         goal=0.0,  # bonus per goal reached
+        # Not in the paper: reward per m the bar moves towards the last goal. The paper's position term
+        # measures the distance to the current goal, which jumps by 25 mm (0.05 a step) each time a goal
+        # is reached, so with gamma 0.95 reaching one looks like a loss; the original hid this by always
+        # driving the sensors forward (speed = max + action). This term keeps the action symmetric.
+        progress=10.0,
     )))
     return c
 
@@ -108,7 +113,8 @@ class BiPush(BiTouchEnv):
         offs = rest[:, 1] - rest[:, 1].mean()
         tcp_xy = jnp.array([x0, y0]) - (half[0] + 0.002) * back + offs[:, None] * side
         target = rest.at[:, :2].set(tcp_xy).at[:, 3].set(yaw0)
-        info = dict(path_kind=kind, path_param=param, goal_index=jnp.zeros((), jnp.int32))
+        info = dict(path_kind=kind, path_param=param, goal_index=jnp.zeros((), jnp.int32),
+                    p_prev=jnp.array([x0, y0]))
         return pose, target, info
 
     def goal_obs(self, info):
@@ -130,9 +136,10 @@ class BiPush(BiTouchEnv):
         success = goal_index >= c.n_goals
         error = distance_to_path(p_obj, info["path_kind"], info["path_param"], c.sine_period_m,
                                  (c.path_x_m[0], c.path_x_m[1] + 0.05))
-        reward = reward + c.reward_config.scales.goal * reached
+        terms["progress"] = distance_progress(goals_p[-1], info["p_prev"], p_obj)
+        reward = reward + c.reward_config.scales.progress * terms["progress"] + c.reward_config.scales.goal * reached
         done = success | (error > c.max_path_error_m) | (obj[2] < -0.05)
-        info = dict(info, goal_index=goal_index)
+        info = dict(info, goal_index=goal_index, p_prev=p_obj)
         metrics = dict(terms)
         metrics.update(trajectory_error_mm=error * 1000.0, goals_reached=goal_index.astype(jnp.float32),
                        success=success.astype(jnp.float32))

@@ -35,6 +35,11 @@ def default_config() -> ml_collections.ConfigDict:
         contact_point=3.0,  # w4: each TCP at its desired contact point, Σ ‖p_ctrl − p_e‖ per m
         over_squeeze=1.0,  # penalty per mm of skin indentation beyond max_indentation_m
         success=0.0,  # bonus on the step the hold completes
+        # Not in the paper: reward per rad turned towards the final goal angle. The paper's orientation term
+        # is 1 - cos of the angle to the current subgoal (<= 9° away), worth at most 0.012 a step and flat
+        # near zero, and reaching a subgoal makes it worse (the next one is further). Without this term the
+        # CPU run learned to hold the object still and never turned it (docs/results.md).
+        progress=3.0,
     )))
     return c
 
@@ -51,6 +56,11 @@ def bi_reorient_reward(p_obj0, p_obj, th_goal, th_obj, th_e, th_e_target, p_ctrl
         over_squeeze=-jnp.sum(jnp.maximum(indentation - max_indentation, 0.0)) * 1000.0,
     )
     return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+def rotation_progress(th_goal, th_prev, th_now):
+    """Radians turned towards th_goal between two steps (negative when turning away)."""
+    return jnp.abs(wrap_angle(th_goal - th_prev)) - jnp.abs(wrap_angle(th_goal - th_now))
 
 
 def tip_targets(th_obj):
@@ -95,7 +105,7 @@ class BiReorient(BiTouchEnv):
         pose = jnp.array([[0.0, 0.0, c.object_height_m / 2, 1.0, 0.0, 0.0, 0.0]])
         target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-half_len, half_len]))
         info = dict(goal_angle=goal, subgoal=jnp.ones((), jnp.int32), hold=jnp.zeros((), jnp.int32),
-                    p_obj0=jnp.zeros(2),
+                    p_obj0=jnp.zeros(2), th_prev=jnp.zeros(()),
                     indentation=jax.random.uniform(k_ind, (), minval=c.desired_indentation_m[0],
                                                    maxval=c.desired_indentation_m[1]))
         return pose, target, info
@@ -124,9 +134,10 @@ class BiReorient(BiTouchEnv):
         hold = jnp.where(at_goal & last, info["hold"] + 1, 0)
         success = hold >= c.hold_steps
         drift = jnp.linalg.norm(p_obj - info["p_obj0"])
-        reward = reward + c.reward_config.scales.success * success
+        terms["progress"] = rotation_progress(info["goal_angle"], info["th_prev"], th_obj)
+        reward = reward + c.reward_config.scales.progress * terms["progress"] + c.reward_config.scales.success * success
         done = success | (drift > c.max_drift_m) | (obj[2] < 0.0)  # z: task frame, table top = 0
-        info = dict(info, subgoal=subgoal, hold=hold)
+        info = dict(info, subgoal=subgoal, hold=hold, th_prev=th_obj)
         metrics = dict(terms)
         metrics.update(
             translation_error_mm=drift * 1000.0,

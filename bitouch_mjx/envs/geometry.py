@@ -28,3 +28,8 @@ def rotate2d(v, angle):
 
 def unit(angle):
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+
+
+def distance_progress(goal, p_prev, p_now):
+    """Metres moved towards `goal` between two steps (negative when moving away)."""
+    return jnp.linalg.norm(goal - p_prev, axis=-1) - jnp.linalg.norm(goal - p_now, axis=-1)
