@@ -218,6 +218,22 @@ def test_bi_push_scripted_push_moves_bar_forward():
     assert np.allclose(np.asarray(state.metrics["position"]), -np.linalg.norm(goal2 - p1, axis=1), atol=1e-4)
 
 
+def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_the_gain():
+    env, reset, _ = compiled("bi_push")
+    state = reset(jax.random.split(jax.random.PRNGKey(5), N))
+    errors = [np.asarray(state.metrics["path_error_mm"])]  # the mean covers the start state too
+    for _ in range(8):
+        before = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
+        state = rollout("bi_push", [[1.0, 0.1, 1.0, -0.1]], state)
+        after = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
+        errors.append(np.asarray(state.metrics["path_error_mm"]))
+        last = np.asarray(jax.vmap(lambda i: env.goals(i)[0][-1])(state.info))
+        gain = np.linalg.norm(last - before, axis=1) - np.linalg.norm(last - after, axis=1)
+        assert np.allclose(np.asarray(state.metrics["progress"]), gain, atol=1e-6)
+    assert np.allclose(np.asarray(state.metrics["trajectory_error_mm"]), np.mean(errors, axis=0), atol=1e-3)
+    assert np.all(np.asarray(state.metrics["progress"]) > 0)  # pushed forward, towards the last goal
+
+
 def test_bi_reorient_scripted_rotation_reaches_subgoals_and_success():
     env, reset, _ = compiled("bi_reorient")
     c = env.config

@@ -114,7 +114,7 @@ class BiPush(BiTouchEnv):
         tcp_xy = jnp.array([x0, y0]) - (half[0] + 0.002) * back + offs[:, None] * side
         target = rest.at[:, :2].set(tcp_xy).at[:, 3].set(yaw0)
         info = dict(path_kind=kind, path_param=param, goal_index=jnp.zeros((), jnp.int32),
-                    p_prev=jnp.array([x0, y0]))
+                    p_prev=jnp.array([x0, y0]), error_sum=jnp.zeros(()), error_steps=jnp.zeros(()))
         return pose, target, info
 
     def goal_obs(self, info):
@@ -139,8 +139,11 @@ class BiPush(BiTouchEnv):
         terms["progress"] = distance_progress(goals_p[-1], info["p_prev"], p_obj)
         reward = reward + c.reward_config.scales.progress * terms["progress"] + c.reward_config.scales.goal * reached
         done = success | (error > c.max_path_error_m) | (obj[2] < -0.05)
-        info = dict(info, goal_index=goal_index, p_prev=p_obj)
+        # The paper's trajectory error: the bar's mean distance from the path over the episode so far.
+        error_sum, n = info["error_sum"] + error, info["error_steps"] + 1.0
+        info = dict(info, goal_index=goal_index, p_prev=p_obj, error_sum=error_sum, error_steps=n)
         metrics = dict(terms)
-        metrics.update(trajectory_error_mm=error * 1000.0, goals_reached=goal_index.astype(jnp.float32),
+        metrics.update(trajectory_error_mm=error_sum / n * 1000.0, path_error_mm=error * 1000.0,
+                       goals_reached=goal_index.astype(jnp.float32),
                        success=success.astype(jnp.float32))
         return reward, done, metrics, info
