@@ -85,10 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             ppo_cfg = ppo_config_lib.ppo_config(args.task, args.preset or "cpu")
             env_overrides = {}
-        for flag, key in (("num_envs", "num_envs"), ("num_timesteps", "num_timesteps"), ("seed", "seed"),
-                          ("max_minutes", "max_minutes")):
-            if getattr(args, flag) is not None:
-                ppo_cfg[key] = getattr(args, flag)
+        for key in ("num_envs", "num_timesteps", "seed", "max_minutes"):
+            if getattr(args, key) is not None:
+                ppo_cfg[key] = getattr(args, key)
         env_default = registry.default_config(args.task)
         if args.image_mode is not None:
             env_overrides["image_mode"] = args.image_mode

@@ -280,17 +280,17 @@ class ProgressReporter:
         self.position = max(self.position, step)
 
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        epoch_end = any(k.startswith("training/") for k in metrics)
         try:
-            self._report(int(step), metrics)
+            self._report(int(step), metrics, epoch_end)
         except Exception as e:  # noqa: BLE001 - a logging failure must not kill (or hang) a training run
             print(f"warning: progress reporting failed: {e!r}")
         # Only at an epoch's end: brax calls this on the host then, after the epoch's checkpoint.
-        epoch_end = any(k.startswith("training/") for k in metrics)
         if (epoch_end and self.time_limit_s > 0 and 0 < step < self.total_steps
                 and time.time() - self.start_time >= self.time_limit_s):
             raise TimeLimitReached(step)
 
-    def _report(self, step: int, metrics: Mapping[str, Any]) -> None:
+    def _report(self, step: int, metrics: Mapping[str, Any], epoch_end: bool) -> None:
         now = time.time()
         scalars: dict[str, float] = {}
         length = float(np.mean(metrics.get("episode/length", 0.0)))
@@ -312,7 +312,7 @@ class ProgressReporter:
                 else:
                     key = "loss/" + name  # brax's logger mixes the training step's loss metrics in
             scalars[key] = value
-        if any(k.startswith("training/") for k in metrics):  # end of an epoch
+        if epoch_end:
             dt = now - self.last_epoch_time
             if dt > 0 and step > self.last_epoch_step:
                 scalars["perf/env_steps_per_s"] = (step - self.last_epoch_step) / dt
