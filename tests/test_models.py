@@ -527,6 +527,30 @@ def test_core_rests_centred_under_gravity():
                 assert abs(data.qpos[joint_qpos(model, f"{arm}/core_{ax}")]) < 1e-4, (name, arm, ax)
 
 
+def test_squeezed_object_rises_with_the_sensors():
+    """bi_lift: a 50 g box 4 mm into each skin (k = 500 N/m: 2 N a side) is carried by friction alone.
+    Coulomb: the grip holds 2 x 0.65 x 2 N = 2.6 N against 0.05 x 9.81 = 0.49 N, so the box must not
+    slide. Allowed: the cores' sag under the weight (0.49 N / 2 / 500 N/m = 0.5 mm) and a little creep."""
+    layout = layouts.bi_lift()
+    rest = np.asarray(layout.rest_tcp, np.float64)
+    half = abs(rest[0, 1]) + 0.004
+    box = scene.ObjectSpec("obj", size=(0.025, half, 0.025), pos=(0.0, 0.0, TABLE_Z + 0.025), mass_kg=0.05)
+    model = scene.build_model(dataclasses.replace(layout.scene, objects=(box,)))
+    ctl = controller.TcpController(model, layout.scene.base_spacing_m, layout.control)
+    data = rest_data(model, ctl, rest)
+    body = model.body("obj").id
+    z0 = data.xpos[body, 2]
+    target = jnp.asarray(rest, jnp.float32)
+    n_sub = int(round(0.1 / model.opt.timestep))
+    for _ in range(100):  # 10 s at the constant 5 mm/s, no squeeze command
+        target = ctl.integrate(target, jnp.zeros((2, 1)))
+        data.ctrl[:] = np.asarray(ctl.servo_targets(target))
+        mujoco.mj_step(model, data, nstep=n_sub)
+    assert float(target[0, 2] - rest[0, 2]) == pytest.approx(0.050, abs=1e-4)
+    # MuJoCo's default soft friction (impratio 1) lets it creep down 14 mm in these 10 s.
+    assert data.xpos[body, 2] - z0 == pytest.approx(0.050, abs=0.003)
+
+
 # --------------------------------------------------------------------------------------------------
 # 6. workspace reachability and arm-arm clearance
 

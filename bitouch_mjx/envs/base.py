@@ -45,6 +45,7 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         tip_friction=lay.scene.tip_friction,
         table_friction=lay.scene.table_friction,
         solver_iterations=lay.scene.iterations,
+        impratio=lay.scene.impratio,  # friction-to-normal impedance (models/scene.py: why not always 1)
         # Control: action 1 = these speeds.
         max_speed_mps=lay.control.max_speed_mps,
         max_yaw_rate_dps=float(np.rad2deg(lay.control.max_yaw_rate_radps)),
@@ -77,7 +78,7 @@ class BiTouchEnv(Env):
             lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
             skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
             tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
-            iterations=config.solver_iterations, objects=tuple(self.scene_objects()))
+            iterations=config.solver_iterations, impratio=config.impratio, objects=tuple(self.scene_objects()))
         shift = np.array([0.0, 0.0, dz, 0.0])
         control_cfg = dataclasses.replace(
             lay.control, ctrl_dt_s=config.ctrl_dt, max_speed_mps=config.max_speed_mps,

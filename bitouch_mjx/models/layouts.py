@@ -87,7 +87,9 @@ def bi_lift() -> Layout:
     lo, hi = _box((-0.02, -0.09, z, 90 * DEG), (0.02, -0.01, 0.325, 90 * DEG))
     rest1 = (0.0, -0.08, z, 90 * DEG)
     return Layout(
-        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01),
+        # The object hangs from friction alone for 36 s: at impratio 1 it creeps 1.4 mm/s down the skins and
+        # falls out of the grip after 60-70 mm whatever the squeeze; at 10 it creeps 0.1 mm/s.
+        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01, impratio=10.0),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x",),
                       constant_velocity_mps=(0.0, 0.0, 0.005), workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))

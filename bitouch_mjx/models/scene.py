@@ -48,6 +48,9 @@ class SceneConfig:
     # the smallest cap that kept every task's random-command rollout stable (tests/test_models.py).
     iterations: int = 10
     ls_iterations: int = 6
+    # Friction-to-normal impedance ratio. MuJoCo's soft friction creeps under a steady load: at 1, a 50 g
+    # box held by two skins 4 mm deep (2.6 N of grip for 0.49 N of weight) slides down 1.4 mm/s.
+    impratio: float = 1.0
     objects: tuple = ()
     fixed_objects: bool = False  # objects welded to the world (tests: pressing into a fixed box)
 
@@ -76,6 +79,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     opt.iterations = cfg.iterations
     opt.ls_iterations = cfg.ls_iterations
     opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    opt.impratio = cfg.impratio
     spec.add_material(name="table", rgba=[0.35, 0.55, 0.85, 1])
     spec.add_material(name="floor", rgba=[0.5, 0.5, 0.5, 1])
     wb = spec.worldbody
