@@ -286,9 +286,15 @@ def test_bi_gather_gum_line_and_rebuild():
     info = dict(info, t=jnp.asarray(c.gum_interval - 2, jnp.int32))
     _, _, _, info1 = task_step(d, info, tcp)
     assert np.allclose(info1["gum"], info["gum"])  # t = h - 1: unchanged
-    _, _, _, info2 = task_step(d, info1, tcp)
+    _, _, m1, info2 = task_step(d, info1, tcp)
     new_a = np.array([-0.03, 0.02])
     assert np.allclose(np.cross(np.asarray(info2["gum"]) - new_a, p_o[0, 1] - new_a), 0.0, atol=1e-8)
+    # Progress: the gap the cubes closed since the last step (reset's gap, then the moved cube's).
+    gap0, gap1 = np.linalg.norm(p_o[0, 0] - p_o[0, 1]), np.linalg.norm(new_a - p_o[0, 1])
+    assert float(info["gap_prev"]) == pytest.approx(gap0, abs=1e-6)
+    _, _, m0, _ = task_step(d, info, tcp)
+    assert float(m0["progress"]) == pytest.approx(gap0 - gap1, abs=1e-5)
+    assert float(m1["progress"]) == pytest.approx(0.0, abs=1e-6)  # nothing moved between the two steps
 
 
 def test_bi_gather_tcp_line_source():
@@ -319,6 +325,22 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
     expected = force * env.config.perturbation_duration_s / env.config.cube_mass_kg  # F Δt / m along +y
     assert dv == pytest.approx(expected, rel=0.10)
     assert float(info["perturbations"]) == 1.0
+
+
+def test_bi_lift_progress_is_the_height_gained_towards_the_top_goal():
+    env, reset, _ = compiled("bi_lift")
+    state = reset(jax.random.split(jax.random.PRNGKey(11), N))
+    info = info_of(state, 0)
+    d = jax.tree.map(lambda x: x[0], state.pipeline_state)
+    z_adr = int(env._obj_qpos[0]) + 2
+    tcp = jnp.asarray(env.rest_tcp_task)
+    task_step = jax.jit(env.task_step)
+    # The object rises 10 mm straight up, under the top goal: 10 mm closer to it; then 15 mm down.
+    up = d.replace(qpos=d.qpos.at[z_adr].add(0.010))
+    _, _, m1, info1 = task_step(up, info, tcp)
+    assert float(m1["progress"]) == pytest.approx(0.010, abs=1e-5)
+    _, _, m2, _ = task_step(d.replace(qpos=d.qpos.at[z_adr].add(-0.005)), info1, tcp)
+    assert float(m2["progress"]) == pytest.approx(-0.015, abs=1e-5)
 
 
 def test_bi_reorient_unstable_world_is_reset_and_counted():

@@ -32,6 +32,10 @@ def default_config() -> ml_collections.ConfigDict:
         subgoal=1.0,  # w4 (GUM): each cube to its subgoal on the target line, per m
         line_alignment=1.0,  # w5 (GUM): each cube's face along the target line, Σ S(θoi, θc)
         success=0.0,  # bonus on success
+        # Not in the paper: per m the cubes come closer in a step. The distance terms alone move a step's
+        # reward by ~0.001 per mm gained, lost in the noise of the others (no learning in 0.16 M steps),
+        # and the GUM subgoal term jumps back by a point spacing each time a cube passes a point.
+        progress=20.0,
     )))
     return c
 
@@ -114,7 +118,8 @@ class BiGather(BiTouchEnv):
         line = self._line(p_o, rest[:, :2].at[:, 0].set(tcp_x).at[:, 1].set(p_o[:, 1]))
         info = dict(t=jnp.zeros((), jnp.int32), gum=gum_points(line[0], line[1], c.gum_points),
                     perturb_step=steps, perturb_force=force, perturb_dir=direction, perturb_obj=which,
-                    perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0))
+                    perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0),
+                    gap_prev=jnp.linalg.norm(p_o[0] - p_o[1]))
         return pose, target, info
 
     def _line(self, p_o, p_tcp):
@@ -164,13 +169,14 @@ class BiGather(BiTouchEnv):
         if c.use_gum:
             reward = reward + gum_r
         distance = jnp.linalg.norm(p_o[0] - p_o[1])
+        progress = info["gap_prev"] - distance
         success = distance < c.success_distance_m
-        reward = reward + c.reward_config.scales.success * success
+        reward = reward + c.reward_config.scales.success * success + c.reward_config.scales.progress * progress
         fell = jnp.any(objs[:, 2] < -0.05)
         done = success | fell
         success_step = jnp.where((info["success_step"] < 0) & success, t.astype(jnp.float32), info["success_step"])
-        info = dict(info, t=t, gum=gum, success_step=success_step)
-        metrics = dict(terms, **gum_terms)
+        info = dict(info, t=t, gum=gum, success_step=success_step, gap_prev=distance)
+        metrics = dict(terms, **gum_terms, progress=progress)
         metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
                        steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
                        perturbations=info["perturbations"], line_angle_deg=jnp.rad2deg(wrap_angle(th_c)))

@@ -8,7 +8,7 @@ import ml_collections
 
 from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
 from bitouch_mjx.envs.bi_reorient import contact_points, tip_targets
-from bitouch_mjx.envs.geometry import cosine_distance
+from bitouch_mjx.envs.geometry import cosine_distance, distance_progress
 from bitouch_mjx.models.scene import ObjectSpec
 
 
@@ -28,6 +28,11 @@ def default_config() -> ml_collections.ConfigDict:
         tip_alignment=1.0,  # each sensor normal to the object's end face, Σ S
         contact_point=1.0,  # each TCP at its desired contact point, per m
         goal=0.0,  # bonus per goal reached
+        # Not in the paper: per m the object moves towards the top goal. The height term measures the
+        # distance to the current goal, which moves up 18 mm each time one is reached, so carrying the
+        # object scores barely better than leaving it on the table (a CPU run learnt to leave it there).
+        # 100 per m makes carrying it at the 5 mm/s of the sensors worth 0.05 a step.
+        progress=100.0,
     )))
     return c
 
@@ -72,7 +77,7 @@ class BiLift(BiTouchEnv):
         pose = jnp.array([[0.0, 0.0, half[2], 1.0, 0.0, 0.0, 0.0]])
         target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-half[1], half[1]]))
         target = target.at[:, 2].set(half[2])
-        return pose, target, dict(goal_index=jnp.zeros((), jnp.int32), z0=half[2])
+        return pose, target, dict(goal_index=jnp.zeros((), jnp.int32), z0=half[2], p_prev=pose[0, :3])
 
     def goal_height(self, info):
         i = jnp.minimum(info["goal_index"], self.config.n_goals - 1)
@@ -94,10 +99,12 @@ class BiLift(BiTouchEnv):
         reached = jnp.abs(p_obj[2] - z_goal) < c.goal_tolerance_m
         goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
         success = goal_index >= c.n_goals
-        reward = reward + c.reward_config.scales.goal * reached
+        p_top = jnp.array([0.0, 0.0, info["z0"] + c.goal_spacing_m * (c.n_goals - 1)])
+        terms["progress"] = distance_progress(p_top, info["p_prev"], p_obj)
+        reward = reward + c.reward_config.scales.goal * reached + c.reward_config.scales.progress * terms["progress"]
         dropped = (p_obj[2] < info["z0"] - 0.02) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
         done = success | dropped
-        info = dict(info, goal_index=goal_index)
+        info = dict(info, goal_index=goal_index, p_prev=p_obj)
         metrics = dict(terms)
         metrics.update(goal_reached=success.astype(jnp.float32), goals_reached=goal_index.astype(jnp.float32),
                        height_mm=(p_obj[2] - info["z0"]) * 1000.0)
