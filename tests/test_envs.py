@@ -327,6 +327,23 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
     assert float(info["perturbations"]) == 1.0
 
 
+def test_bi_lift_yaw_ignores_a_half_turn_about_the_contact_line():
+    def quat(axis, angle):
+        return jnp.concatenate([jnp.array([np.cos(angle / 2)]), np.sin(angle / 2) * jnp.asarray(axis, jnp.float32)])
+
+    def mul(a, b):  # Hamilton product: rotation b, then a
+        w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
+        return jnp.concatenate([jnp.array([w1 * w2 - v1 @ v2]), w1 * v2 + w2 * v1 + jnp.cross(v1, v2)])
+
+    deg = np.pi / 180
+    yaw30 = quat([0, 0, 1], 30 * deg)
+    assert float(bi_lift.long_axis_yaw(yaw30)) == pytest.approx(30 * deg, abs=1e-6)
+    # A half-turn about the body's long (y) axis, then the 30° yaw: the long axis still points 30° round.
+    assert float(bi_lift.long_axis_yaw(mul(yaw30, quat([0, 1, 0], np.pi)))) == pytest.approx(30 * deg, abs=1e-5)
+    # A 40° tilt about the body's x axis leaves the long axis' heading alone too.
+    assert float(bi_lift.long_axis_yaw(mul(yaw30, quat([1, 0, 0], 40 * deg)))) == pytest.approx(30 * deg, abs=1e-5)
+
+
 def test_bi_lift_progress_is_the_height_gained_towards_the_top_goal():
     env, reset, _ = compiled("bi_lift")
     state = reset(jax.random.split(jax.random.PRNGKey(11), N))

@@ -23,6 +23,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.goal_spacing_m = 0.018  # ... 18 mm apart upward, the first at the start height
     c.goal_tolerance_m = 0.009  # half the spacing
     c.desired_indentation_m = 0.004
+    # Each sensor starts this far into the object's end face (original: embed_dist 5 mm), so that the
+    # grip exists from the first step; at 0 a CPU run learnt to stay off the object.
+    c.start_indentation_m = 0.005
     c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
         height=1.0,  # object centre to the current goal, per m
         tip_alignment=1.0,  # each sensor normal to the object's end face, Σ S
@@ -46,6 +49,15 @@ def bi_lift_reward(p_goal, p_obj, th_e, th_e_target, p_ctrl, p_e, scales):
         contact_point=-jnp.sum(jnp.linalg.norm(p_ctrl - p_e, axis=-1)),
     )
     return sum(scales[k] * v for k, v in terms.items()), terms
+
+
+def long_axis_yaw(quat):
+    """Yaw of a box from its long (body y) axis projected on the table, from a (w, x, y, z) quaternion.
+    The held box can spin about the line through the two contacts (body y; no torsional friction): a
+    half-turn leaves it physically as it was but moves its Euler yaw by 180°, which the tip-alignment
+    and contact-point terms would punish. The long axis does not move."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return jnp.arctan2(1 - 2 * (x * x + z * z), 2 * (x * y - w * z)) - jnp.pi / 2
 
 
 class BiLift(BiTouchEnv):
@@ -75,7 +87,8 @@ class BiLift(BiTouchEnv):
         c = self.config
         half = obj.size[0]
         pose = jnp.array([[0.0, 0.0, half[2], 1.0, 0.0, 0.0, 0.0]])
-        target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-half[1], half[1]]))
+        y = half[1] - c.start_indentation_m
+        target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-y, y]))
         target = target.at[:, 2].set(half[2])
         return pose, target, dict(goal_index=jnp.zeros((), jnp.int32), z0=half[2], p_prev=pose[0, :3])
 
@@ -90,11 +103,12 @@ class BiLift(BiTouchEnv):
         c = self.config
         obj = self.object_poses(data)[0]
         p_obj = obj[:3]
+        yaw = long_axis_yaw(data.qpos[self._obj_qpos[0] + 3:self._obj_qpos[0] + 7])
         z_goal = self.goal_height(info)
         p_goal = jnp.array([0.0, 0.0, z_goal])
         length = info["object"].size[0, 1] * 2
-        p_ctrl = contact_points(obj[:2], obj[3], length, c.desired_indentation_m)
-        reward, terms = bi_lift_reward(p_goal, p_obj, tcp[:, 3], tip_targets(obj[3]), p_ctrl, tcp[:, :2],
+        p_ctrl = contact_points(obj[:2], yaw, length, c.desired_indentation_m)
+        reward, terms = bi_lift_reward(p_goal, p_obj, tcp[:, 3], tip_targets(yaw), p_ctrl, tcp[:, :2],
                                        c.reward_config.scales)
         reached = jnp.abs(p_obj[2] - z_goal) < c.goal_tolerance_m
         goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
