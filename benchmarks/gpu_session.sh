@@ -24,7 +24,8 @@ for spec in "$@"; do
   # shellcheck disable=SC2086
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.8 timeout "$left" python -m bitouch_mjx.train --task "$task" --preset full \
     --max-minutes "$minutes" --logdir "$run" --no-progress $flags >> "$out/$name.log" 2>&1
-  echo "== $(date +%T) t=${SECONDS}s trained $name rc=$?" | tee -a "$out/session.log"
+  rc=$?
+  echo "== $(date +%T) t=${SECONDS}s trained $name rc=$rc" | tee -a "$out/session.log"
   tail -n 3 "$out/$name.log"
   [ "$episodes" -gt 0 ] || continue
   var="EVAL_FLAGS_$name"

@@ -49,10 +49,11 @@ def main():
     p.add_argument("--num-envs", type=int, default=2048)
     p.add_argument("--steps", type=int, default=40)
     p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--precisions", default="default,highest")
     a = p.parse_args()
     print("device:", jax.devices()[0].device_kind, flush=True)
     for task in a.tasks.split(","):
-        for precision in ("default", "highest"):
+        for precision in a.precisions.split(","):
             print(json.dumps(run(task, precision, a.num_envs, a.steps, a.image_size)), flush=True)
 
 

@@ -114,6 +114,12 @@ def main(argv: list[str] | None = None) -> int:
                               show_progress=not args.no_progress)
     except driver.ConfigError as e:
         return cli.fail(PROG, str(e))
+    except Exception as e:  # XLA's out-of-memory error has no class of its own to catch
+        if "RESOURCE_EXHAUSTED" not in str(e):
+            raise
+        size = env_overrides.get("image_size", ppo_cfg.env.get("image_size", env_default.get("image_size")))
+        return cli.fail(PROG, f"out of device memory with {ppo_cfg.num_envs} envs and {size}² tactile images "
+                              f"(an H100 trains 8192 envs at 64², not at 128²); lower --num-envs or --image-size")
     steady = (f", {result.env_steps_per_s_after_first_epoch:,.0f} after the first epoch"
               if result.env_steps_per_s_after_first_epoch else "")
     if result.stopped_by_time_limit:

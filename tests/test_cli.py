@@ -68,6 +68,20 @@ def test_train_refuses_a_logdir_with_checkpoints_and_leaves_it_as_it_was(tmp_pat
     assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
 
 
+def test_train_out_of_device_memory_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    from bitouch_mjx.ppo import driver
+
+    def oom(*args, **kwargs):
+        raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 93.21GiB")
+
+    monkeypatch.setattr(driver, "train", oom)
+    code, err = _run_in_process(train.main, ["--task", fake_env.FAKE_TASK, "--logdir", str(tmp_path / "run"),
+                                             "--image-size", "16"], capsys)
+    assert code == 2
+    _assert_one_line(err)
+    assert "out of device memory" in err and "16²" in err
+
+
 @pytest.mark.parametrize("make_argv", [
     lambda d: ["--checkpoint", str(d / "missing")],
     lambda d: ["--checkpoint", str(d)],  # exists, holds no checkpoint

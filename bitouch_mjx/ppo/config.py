@@ -75,7 +75,9 @@ def _base(preset: str) -> dict[str, Any]:
             entropy_cost=5e-3,
             # H200, 8192 envs, 128² (fake env, so network + PPO only): 'patch' 130 k env steps/s, 'conv' 56 k.
             network=dict(networks.DEFAULT_NETWORK_CONFIG, tactile_encoder="patch"),
-            env=dict(image_size=128),
+            # 64², not the paper's 128²: at 128² PPO's rollout of 8192 envs asked an H100 for 93 GiB
+            # (2026-12-15); at 64² it trains there at ~81-99 k env steps/s after the first epoch.
+            env=dict(image_size=64),
         )
     raise KeyError(preset)
 
