@@ -358,6 +358,11 @@ def test_bi_lift_progress_is_the_height_gained_towards_the_top_goal():
     assert float(m1["progress"]) == pytest.approx(0.010, abs=1e-5)
     _, _, m2, _ = task_step(d.replace(qpos=d.qpos.at[z_adr].add(-0.005)), info1, tcp)
     assert float(m2["progress"]) == pytest.approx(-0.015, abs=1e-5)
+    # Thrown 0.15 m sideways from 10 mm up: dropped, and the 10 mm gained are handed back.
+    x_adr = int(env._obj_qpos[0])
+    _, done, m3, _ = task_step(up.replace(qpos=up.qpos.at[x_adr].add(0.15)), info1, tcp)
+    assert float(done) == 1.0
+    assert float(m3["progress"]) == pytest.approx(-0.010, abs=1e-5)
 
 
 def test_bi_reorient_unstable_world_is_reset_and_counted():

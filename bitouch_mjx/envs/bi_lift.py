@@ -113,10 +113,12 @@ class BiLift(BiTouchEnv):
         reached = jnp.abs(p_obj[2] - z_goal) < c.goal_tolerance_m
         goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
         success = goal_index >= c.n_goals
-        p_top = jnp.array([0.0, 0.0, info["z0"] + c.goal_spacing_m * (c.n_goals - 1)])
-        terms["progress"] = distance_progress(p_top, info["p_prev"], p_obj)
-        reward = reward + c.reward_config.scales.goal * reached + c.reward_config.scales.progress * terms["progress"]
         dropped = (p_obj[2] < info["z0"] - 0.02) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
+        # A drop hands back all the progress so far, or throwing the object up and out would pay.
+        p_top = jnp.array([0.0, 0.0, info["z0"] + c.goal_spacing_m * (c.n_goals - 1)])
+        p_end = jnp.where(dropped, jnp.array([0.0, 0.0, info["z0"]]), p_obj)
+        terms["progress"] = distance_progress(p_top, info["p_prev"], p_end)
+        reward = reward + c.reward_config.scales.goal * reached + c.reward_config.scales.progress * terms["progress"]
         done = success | dropped
         info = dict(info, goal_index=goal_index, p_prev=p_obj)
         metrics = dict(terms)

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 # Matmul precision of the physics. On H100 JAX's default runs float32 matmuls as TF32 (10-bit mantissa),
-# with which bi_lift's squeezed object was launched from the grip in most worlds; "highest" is true
-# float32. The policy network keeps the default (benchmarks/physics_precision.py compares the two).
+# with which bi_lift's squeezed object was thrown out of the grip (5 % of worlds under zero action, most
+# training episodes); "highest" is true float32. The policy network keeps the default (benchmarks/physics_precision.py compares the two).
 PRECISION = "highest"
 
 
