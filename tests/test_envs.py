@@ -379,3 +379,15 @@ def test_bi_reorient_unstable_world_is_reset_and_counted():
     assert np.linalg.norm(obj[1, 0, :2]) < 1e-6
     state = step(state, jnp.zeros((N, 6)))
     assert np.asarray(state.metrics["unstable"]).sum() == 0 and finite(state.obs)
+
+
+def test_bi_lift_sensors_start_within_the_indentation_range_of_the_end_faces():
+    env, reset, _ = compiled("bi_lift")
+    state = reset(jax.random.split(jax.random.PRNGKey(12), N))
+    half_length = np.asarray(state.info["object"].size)[:, 0, 1]
+    target_y = np.asarray(state.info["target"])[:, :, 1]  # task frame: the object's centre at y = 0
+    assert np.all(target_y[:, 0] < 0) and np.allclose(target_y[:, 0], -target_y[:, 1], atol=1e-6)
+    indentation = half_length - np.abs(target_y[:, 1])
+    lo, hi = env.config.start_indentation_range_m
+    assert np.all(indentation >= lo - 1e-6) and np.all(indentation <= hi + 1e-6)
+    assert np.ptp(indentation) > 1e-3  # drawn per episode, not one fixed start

@@ -23,9 +23,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.goal_spacing_m = 0.018  # ... 18 mm apart upward, the first at the start height
     c.goal_tolerance_m = 0.009  # half the spacing
     c.desired_indentation_m = 0.004
-    # Each sensor starts this far into the object's end face (original: embed_dist 5 mm), so that the
-    # grip exists from the first step; at 0 a CPU run learnt to stay off the object.
-    c.start_indentation_m = 0.005
+    # How far each sensor starts into the object's end face, drawn per episode (negative: a gap). The
+    # original always starts 5 mm in (embed_dist), and from there holding still carries the object to
+    # the top goal in 19 of 20 episodes: the task needs no policy. From a gap the policy must close the
+    # grip from what it feels, then hold it.
+    c.start_indentation_range_m = (-0.005, 0.005)
     c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
         height=1.0,  # object centre to the current goal, per m
         tip_alignment=1.0,  # each sensor normal to the object's end face, Σ S
@@ -87,7 +89,8 @@ class BiLift(BiTouchEnv):
         c = self.config
         half = obj.size[0]
         pose = jnp.array([[0.0, 0.0, half[2], 1.0, 0.0, 0.0, 0.0]])
-        y = half[1] - c.start_indentation_m
+        lo, hi = c.start_indentation_range_m
+        y = half[1] - jax.random.uniform(rng, (), minval=lo, maxval=hi)
         target = jnp.asarray(self.rest_tcp_task).at[:, 1].set(jnp.array([-y, y]))
         target = target.at[:, 2].set(half[2])
         return pose, target, dict(goal_index=jnp.zeros((), jnp.int32), z0=half[2], p_prev=pose[0, :3])

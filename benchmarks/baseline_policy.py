@@ -1,0 +1,47 @@
+"""What a task scores without a trained policy (a benchmark, not a test): the evaluation protocol of
+`python -m bitouch_mjx.evaluate` run with the zero action (hold still) or uniform random actions. A trained
+policy's row means something only where it beats these.
+
+    python benchmarks/baseline_policy.py --task bi_lift --episodes 20 --policy zero random
+"""
+from __future__ import annotations
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+
+from bitouch_mjx import envs
+from bitouch_mjx.ppo import evaluation
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="bi_lift", choices=envs.TASKS)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=1000, help="as evaluate's default")
+    p.add_argument("--policy", nargs="+", default=["zero", "random"], choices=["zero", "random"])
+    p.add_argument("--image-size", type=int, default=32, help="the images do not reach these policies")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env keys (python literals)")
+    args = p.parse_args()
+    import ast
+    overrides = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in args.set)}
+    env = envs.make(args.task, image_size=args.image_size, **overrides)
+    runner = evaluation.EpisodeRunner(env, args.episodes, env.config.episode_length)
+
+    shape = (args.episodes, env.action_size)  # the rollout calls the policy on the whole batch
+
+    def zero(obs, key):
+        return jnp.zeros(shape), {}
+
+    def random(obs, key):
+        return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0), {}
+
+    for name in args.policy:
+        print(f"policy: {name}")
+        print(evaluation.markdown_table(args.task, runner.run(dict(zero=zero, random=random)[name], seed=args.seed),
+                                        env.eval_metrics))
+
+
+if __name__ == "__main__":
+    main()
