@@ -82,9 +82,12 @@ def bi_gather() -> Layout:
 
 
 def bi_lift() -> Layout:
-    # The sensors squeeze an object from either side and rise at a constant 5 mm/s, 180 mm at most.
+    # The sensors squeeze an object from either side and rise at a constant 5 mm/s, 190 mm at most: the
+    # top goal is 180 mm up, and a grip closed from a gap takes hold a few mm above the object's centre
+    # (at a 180 mm ceiling half of a CPU policy's episodes ended 2-3 mm short of the top goal's band).
+    # 190 mm is within the MG400's joint limits over the whole y range (J3 >= -25° caps it near y = -0.01).
     z = TABLE_M + 0.025
-    lo, hi = _box((-0.02, -0.09, z, 90 * DEG), (0.02, -0.01, 0.325, 90 * DEG))
+    lo, hi = _box((-0.02, -0.09, z, 90 * DEG), (0.02, -0.01, z + 0.19, 90 * DEG))
     rest1 = (0.0, -0.08, z, 90 * DEG)
     return Layout(
         # The object hangs from friction alone for 36 s: at impratio 1 it creeps 1.4 mm/s down the skins and
