@@ -37,7 +37,10 @@ def default_config() -> ml_collections.ConfigDict:
         # measures the distance to the current goal, which jumps by 25 mm (0.05 a step) each time a goal
         # is reached, so with gamma 0.95 reaching one looks like a loss; the original hid this by always
         # driving the sensors forward (speed = max + action). This term keeps the action symmetric.
-        progress=10.0,
+        # 100 per m makes pushing at the 10 mm/s maximum worth 0.1 a step. At 10 per m (0.01 a step) CPU
+        # runs stalled at 2-5 of 12 goals over 2.4 M steps; at 100 the training episodes reached 9.2 goals
+        # and 54 % success after 0.2 M (CPU, 32 envs).
+        progress=100.0,
     )))
     return c
 
