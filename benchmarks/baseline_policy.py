@@ -7,6 +7,7 @@ policy's row means something only where it beats these.
 from __future__ import annotations
 
 import argparse
+import ast
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +25,6 @@ def main():
     p.add_argument("--image-size", type=int, default=32, help="the images do not reach these policies")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env keys (python literals)")
     args = p.parse_args()
-    import ast
     overrides = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in args.set)}
     env = envs.make(args.task, image_size=args.image_size, **overrides)
     runner = evaluation.EpisodeRunner(env, args.episodes, env.config.episode_length)
