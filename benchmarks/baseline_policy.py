@@ -7,13 +7,13 @@ policy's row means something only where it beats these.
 from __future__ import annotations
 
 import argparse
-import ast
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import evaluation
+from bitouch_mjx.ppo import cli, driver, evaluation
 
 
 def main():
@@ -23,9 +23,12 @@ def main():
     p.add_argument("--seed", type=int, default=1000, help="as evaluate's default")
     p.add_argument("--policy", nargs="+", default=["zero", "random"], choices=["zero", "random"])
     p.add_argument("--image-size", type=int, default=32, help="the images do not reach these policies")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env keys (python literals)")
+    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
+                   help="env config key, as evaluate's --set; repeatable")
     args = p.parse_args()
-    overrides = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in args.set)}
+    # Typed and resolved as evaluate does (dotted keys such as reward_config.scales.progress included).
+    overrides = cli.coerce_env_settings(dict(args.settings), envs.default_config(args.task))
+    overrides, _ = driver.build_env_config(args.task, ml_collections.ConfigDict(dict(env={})), overrides)
     env = envs.make(args.task, image_size=args.image_size, **overrides)
     runner = evaluation.EpisodeRunner(env, args.episodes, env.config.episode_length)
 

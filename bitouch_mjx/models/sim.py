@@ -7,7 +7,8 @@ from mujoco import mjx
 
 # Matmul precision of the physics. On H100 JAX's default runs float32 matmuls as TF32 (10-bit mantissa),
 # with which bi_lift's squeezed object was thrown out of the grip (5 % of worlds under zero action, most
-# training episodes); "highest" is true float32. The policy network keeps the default (benchmarks/physics_precision.py compares the two).
+# training episodes); "highest" is true float32. The policy network keeps the default
+# (benchmarks/physics_precision.py compares the two).
 PRECISION = "highest"
 
 
