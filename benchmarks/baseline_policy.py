@@ -1,8 +1,9 @@
 """What a task scores without a trained policy (a benchmark, not a test): the evaluation protocol of
-`python -m bitouch_mjx.evaluate` run with the zero action (hold still) or uniform random actions. A trained
-policy's row means something only where it beats these.
+`python -m bitouch_mjx.evaluate` run with the zero action (hold still), uniform random actions, or one
+constant action (a scripted push). A trained policy's row means something only where it beats these.
 
     python benchmarks/baseline_policy.py --task bi_lift --episodes 20 --policy zero random
+    python benchmarks/baseline_policy.py --task bi_gather --policy constant --action 1,0,1,0
 """
 from __future__ import annotations
 
@@ -21,7 +22,9 @@ def main():
     p.add_argument("--task", default="bi_lift", choices=envs.TASKS)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=1000, help="as evaluate's default")
-    p.add_argument("--policy", nargs="+", default=["zero", "random"], choices=["zero", "random"])
+    p.add_argument("--policy", nargs="+", default=["zero", "random"], choices=["zero", "random", "constant"])
+    p.add_argument("--action", type=lambda v: [float(x) for x in v.split(",")], default=None,
+                   help="the constant policy's action, comma-separated (e.g. 1,0,1,0)")
     p.add_argument("--image-size", type=int, default=32, help="the images do not reach these policies")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
                    help="env config key, as evaluate's --set; repeatable")
@@ -40,9 +43,15 @@ def main():
     def random(obs, key):
         return jax.random.uniform(key, shape, minval=-1.0, maxval=1.0), {}
 
+    if "constant" in args.policy and (args.action is None or len(args.action) != env.action_size):
+        p.error(f"--policy constant needs --action with {env.action_size} comma-separated values")
+
+    def constant(obs, key):
+        return jnp.broadcast_to(jnp.asarray(args.action), shape), {}
+
     for name in args.policy:
         print(f"policy: {name}")
-        print(evaluation.markdown_table(args.task, runner.run(dict(zero=zero, random=random)[name], seed=args.seed),
+        print(evaluation.markdown_table(args.task, runner.run(dict(zero=zero, random=random, constant=constant)[name], seed=args.seed),
                                         env.eval_metrics))
 
 

@@ -34,8 +34,9 @@ def default_config() -> ml_collections.ConfigDict:
         success=0.0,  # bonus on success
         # Not in the paper: per m the cubes come closer in a step. The distance terms alone move a step's
         # reward by ~0.001 per mm gained, lost in the noise of the others (no learning in 0.16 M steps),
-        # and the GUM subgoal term jumps back by a point spacing each time a cube passes a point.
-        progress=20.0,
+        # and the GUM subgoal term jumps back by a point spacing each time a cube passes a point. At 20 per m
+        # (0.02 a step at full speed) 0.45 M CPU steps learned nothing (0/20); at 100, as bi_push, 4/20.
+        progress=100.0,
     )))
     return c
 
