@@ -1,0 +1,57 @@
+"""Can bi_gather be solved in an episode? A scripted policy with the true state (a benchmark, not a test):
+each sensor pushes at full speed and turns (at up to the yaw-rate limit) to head for the other cube.
+
+    python benchmarks/gather_scripted.py --episodes 20 --gain 0.5 --set perturbation_count=0,0
+"""
+from __future__ import annotations
+
+import argparse
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from bitouch_mjx import envs
+from bitouch_mjx.ppo import cli, driver
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=1000, help="as evaluate's default")
+    p.add_argument("--gain", type=float, default=0.5, help="share of the heading error turned in a step")
+    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE")
+    args = p.parse_args()
+    if args.episodes < 1:
+        p.error("--episodes must be positive")
+    overrides = cli.coerce_env_settings(dict(args.settings), envs.default_config("bi_gather"))
+    overrides, _ = driver.build_env_config("bi_gather", ml_collections.ConfigDict(dict(env={})), overrides)
+    env = envs.make("bi_gather", image_size=32, **overrides)
+    yaw_step = env.controller.cfg.max_yaw_rate_radps * env.controller.cfg.ctrl_dt_s
+
+    def policy(state):
+        cubes = jax.vmap(env.object_poses)(state.pipeline_state)[:, :, :2]
+        tcp = jax.vmap(lambda d: env.task_frame(env.controller.measured_tcp(d.site_xpos, d.site_xmat)))(
+            state.pipeline_state)
+        other = cubes[:, ::-1]
+        heading = jnp.arctan2(other[..., 1] - tcp[..., 1], other[..., 0] - tcp[..., 0])
+        error = jnp.angle(jnp.exp(1j * (heading - tcp[..., 3])))
+        rz = jnp.clip(args.gain * error / yaw_step, -1.0, 1.0)
+        return jnp.stack([jnp.ones_like(rz), rz], -1).reshape(args.episodes, -1)
+
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes))
+    first = np.full(args.episodes, -1)
+    for t in range(env.config.episode_length):
+        state = step(state, policy(state))
+        hit = (np.asarray(state.metrics["success"]) > 0) & (first < 0)
+        first[hit] = t + 1
+    done = first > 0
+    print(f"bi_gather scripted steering: success {done.sum()}/{args.episodes}; "
+          f"steps to success {np.round(np.mean(first[done]) if done.any() else 0)} "
+          f"(min {first[done].min() if done.any() else 0}, max {first[done].max() if done.any() else 0})")
+
+
+if __name__ == "__main__":
+    main()
