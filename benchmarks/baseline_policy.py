@@ -49,10 +49,10 @@ def main():
     def constant(obs, key):
         return jnp.broadcast_to(jnp.asarray(args.action), shape), {}
 
+    policies = dict(zero=zero, random=random, constant=constant)
     for name in args.policy:
         print(f"policy: {name}")
-        print(evaluation.markdown_table(args.task, runner.run(dict(zero=zero, random=random, constant=constant)[name], seed=args.seed),
-                                        env.eval_metrics))
+        print(evaluation.markdown_table(args.task, runner.run(policies[name], seed=args.seed), env.eval_metrics))
 
 
 if __name__ == "__main__":
