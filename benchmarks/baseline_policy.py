@@ -11,7 +11,6 @@ import argparse
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 
 from bitouch_mjx import envs
 from bitouch_mjx.ppo import cli, driver, evaluation
@@ -29,9 +28,10 @@ def main():
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
                    help="env config key, as evaluate's --set; repeatable")
     args = p.parse_args()
-    # Typed and resolved as evaluate does (dotted keys such as reward_config.scales.progress included).
-    overrides = cli.coerce_env_settings(dict(args.settings), envs.default_config(args.task))
-    overrides, _ = driver.build_env_config(args.task, ml_collections.ConfigDict(dict(env={})), overrides)
+    try:  # typed and resolved as evaluate's --set (dotted keys such as reward_config.scales.progress too)
+        overrides = cli.env_overrides(args.task, args.settings)
+    except (cli.UsageError, driver.ConfigError) as e:
+        p.error(str(e))
     env = envs.make(args.task, image_size=args.image_size, **overrides)
     runner = evaluation.EpisodeRunner(env, args.episodes, env.config.episode_length)
 

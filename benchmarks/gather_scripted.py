@@ -9,10 +9,10 @@ import argparse
 
 import jax
 import jax.numpy as jnp
-import ml_collections
 import numpy as np
 
 from bitouch_mjx import envs
+from bitouch_mjx.envs.geometry import wrap_angle
 from bitouch_mjx.ppo import cli, driver
 
 
@@ -25,18 +25,19 @@ def main():
     args = p.parse_args()
     if args.episodes < 1:
         p.error("--episodes must be positive")
-    overrides = cli.coerce_env_settings(dict(args.settings), envs.default_config("bi_gather"))
-    overrides, _ = driver.build_env_config("bi_gather", ml_collections.ConfigDict(dict(env={})), overrides)
+    try:
+        overrides = cli.env_overrides("bi_gather", args.settings)
+    except (cli.UsageError, driver.ConfigError) as e:
+        p.error(str(e))
     env = envs.make("bi_gather", image_size=32, **overrides)
     yaw_step = env.controller.cfg.max_yaw_rate_radps * env.controller.cfg.ctrl_dt_s
 
     def policy(state):
         cubes = jax.vmap(env.object_poses)(state.pipeline_state)[:, :, :2]
-        tcp = jax.vmap(lambda d: env.task_frame(env.controller.measured_tcp(d.site_xpos, d.site_xmat)))(
-            state.pipeline_state)
+        tcp = jax.vmap(env.measured_tcp)(state.pipeline_state)
         other = cubes[:, ::-1]
         heading = jnp.arctan2(other[..., 1] - tcp[..., 1], other[..., 0] - tcp[..., 0])
-        error = jnp.angle(jnp.exp(1j * (heading - tcp[..., 3])))
+        error = wrap_angle(heading - tcp[..., 3])
         rz = jnp.clip(args.gain * error / yaw_step, -1.0, 1.0)
         return jnp.stack([jnp.ones_like(rz), rz], -1).reshape(args.episodes, -1)
 
@@ -47,10 +48,9 @@ def main():
         state = step(state, policy(state))
         hit = (np.asarray(state.metrics["success"]) > 0) & (first < 0)
         first[hit] = t + 1
-    done = first > 0
-    print(f"bi_gather scripted steering: success {done.sum()}/{args.episodes}; "
-          f"steps to success {np.round(np.mean(first[done]) if done.any() else 0)} "
-          f"(min {first[done].min() if done.any() else 0}, max {first[done].max() if done.any() else 0})")
+    steps = first[first > 0]
+    print(f"bi_gather scripted steering: success {steps.size}/{args.episodes}", end="")
+    print(f"; steps to success {steps.mean():.0f} (min {steps.min()}, max {steps.max()})" if steps.size else "")
 
 
 if __name__ == "__main__":

@@ -38,10 +38,9 @@ def build_parser() -> cli.OneLineParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with cli.quiet_stdout():
-        import ml_collections
         import numpy as np
 
-        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, evaluation, registry
+        from bitouch_mjx.ppo import checkpoint, driver, evaluation, registry
 
     try:
         try:
@@ -51,15 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         task = ckpt.config["task"]
         if task not in registry.task_names():
             raise cli.UsageError(f"the checkpoint's task {task!r} is not available here")
-        env_default = registry.default_config(task)
-        overrides = dict(ckpt.config.get("env_overrides", {}))
-        for key, raw in args.settings:
-            key = key[4:] if key.startswith("env.") else key
-            if not ppo_config_lib.has_path(env_default, key):
-                raise cli.UsageError(f"unknown env config key {key!r}")
-            overrides.update(cli.coerce_env_settings({key: raw}, env_default))
-        # The training run's overrides, then --set, resolved as train does (dotted keys → their section).
-        overrides, _ = driver.build_env_config(task, ml_collections.ConfigDict(dict(env={})), overrides)
+        # The training run's overrides, then --set.
+        overrides = cli.env_overrides(task, args.settings, ckpt.config.get("env_overrides", {}))
         try:
             env = registry.make(task, **overrides)
         except (ValueError, KeyError, TypeError) as e:

@@ -149,7 +149,7 @@ class BiTouchEnv(Env):
         # mjx.step runs the full forward pass. A full mjx.forward here costs a substep and its compile.
         data = mjx.kinematics(model, data)
         info = dict(rng=rng, target=target, object=obj, unstable=jnp.zeros(()), **task_info)
-        tcp = self.task_frame(self.controller.measured_tcp(data.site_xpos, data.site_xmat))
+        tcp = self.measured_tcp(data)
         _, _, metrics, info = self.task_step(data, info, tcp)
         metrics = jax.tree.map(jnp.zeros_like, metrics)
         metrics["unstable"] = jnp.zeros(())
@@ -172,7 +172,7 @@ class BiTouchEnv(Env):
         # auto-reset wrapper then starts a fresh episode from the (finite) reset state.
         data = jax.tree.map(lambda x: jnp.where(unstable, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), x)
                             if jnp.issubdtype(x.dtype, jnp.floating) else x, data)
-        tcp = self.task_frame(self.controller.measured_tcp(data.site_xpos, data.site_xmat))
+        tcp = self.measured_tcp(data)
         reward, done, metrics, info = self.task_step(data, info, tcp)
         metrics["unstable"] = unstable.astype(jnp.float32)
         obs = jax.tree.map(lambda x: jnp.where(unstable, 0.0, x), self._obs(data, info, tcp))
@@ -196,6 +196,10 @@ class BiTouchEnv(Env):
         return "mjx"
 
     # --- helpers ----------------------------------------------------------------------------------
+    def measured_tcp(self, data: mjx.Data) -> jax.Array:
+        """(2, 4) TCP poses (x, y, z, yaw) measured at the sensor sites, task frame."""
+        return self.task_frame(self.controller.measured_tcp(data.site_xpos, data.site_xmat))
+
     def task_frame(self, pose_world):
         """World poses (..., 4) to the task frame (shifted to the task origin on the table)."""
         return pose_world - jnp.array([*self._origin, 0.0])

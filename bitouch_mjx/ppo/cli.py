@@ -109,6 +109,23 @@ def split_settings(settings: Iterable[tuple[str, str]], ppo_cfg: ml_collections.
     return env_settings
 
 
+def env_overrides(task: str, settings: Iterable[tuple[str, str]], base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`--set` pairs for the env (KEY or env.KEY, dotted for nested sections) on top of `base`, typed by the
+    task's defaults and resolved as train resolves them: the overrides to pass to make(). Raises UsageError
+    or driver.ConfigError for an unknown key or a bad value."""
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver, registry
+
+    env_default = registry.default_config(task)
+    overrides = dict(base or {})
+    for key, raw in settings:
+        key = key[4:] if key.startswith("env.") else key
+        if not ppo_config_lib.has_path(env_default, key):
+            raise UsageError(f"unknown env config key {key!r}")
+        overrides.update(coerce_env_settings({key: raw}, env_default))
+    overrides, _ = driver.build_env_config(task, ml_collections.ConfigDict(dict(env={})), overrides)
+    return overrides
+
+
 def coerce_env_settings(env_settings: dict[str, Any], env_default: ml_collections.ConfigDict) -> dict[str, Any]:
     """Raw strings → typed values, by the type of the env default's field."""
     from bitouch_mjx.ppo import config as ppo_config_lib
