@@ -18,7 +18,8 @@ for spec in "$@"; do
   read -r name task minutes episodes flags <<< "$spec"
   run="$out/runs/$name"
   left=$((budget - SECONDS - reserve))
-  if [ "$left" -lt 90 ]; then echo "== skip $name: ${left}s left" | tee -a "$out/session.log"; continue; fi
+  # A run needs ~100 s to compile and ~30 s for its first epoch, or it ends with nothing saved.
+  if [ "$left" -lt 160 ]; then echo "== skip $name: ${left}s left" | tee -a "$out/session.log"; continue; fi
   minutes=$(python -c "print(round(min($minutes, ($left - 40) / 60), 2))")
   echo "== $(date +%T) t=${SECONDS}s train $name $task ${minutes}min $flags" | tee -a "$out/session.log"
   # shellcheck disable=SC2086
