@@ -55,7 +55,9 @@ def test_random_rollout_shapes_and_episode_end(task):
         if t < EPISODE - 1:
             # Before the limit an episode ends only by the task's own termination.
             assert np.all(np.asarray(state.info["steps"])[~ended] == t + 1)
+        assert np.all(np.asarray(state.info["episodes_done"])[~ended] == 0)
     assert ended.all(), "every world is done once the episode length is reached"
+    assert np.all(np.asarray(state.info["episodes_done"]) >= 1)
     tactile = np.asarray(state.obs["tactile"])
     assert tactile.min() >= 0.0 and tactile.max() <= 1.0
     assert np.asarray(state.metrics["unstable"]).sum() == 0
@@ -74,6 +76,8 @@ def test_make_rejects_unknown_task_and_key():
         envs.make("bi_juggle")
     with pytest.raises(KeyError, match="no config key"):
         envs.make("bi_push", not_a_key=1)
+    with pytest.raises(ValueError, match="gum_line must be objects or tcps"):
+        envs.make("bi_gather", gum_line="cubes")
 
 
 # --- reward functions against hand-computed values ------------------------------------------------
@@ -304,6 +308,19 @@ def test_bi_gather_tcp_line_source():
                                                                 state.pipeline_state.site_xmat)))[:, :2]
     gum = np.asarray(state.info["gum"])
     assert np.allclose(np.cross(gum - tcp[0], tcp[1] - tcp[0]), 0.0, atol=1e-6)
+    # The one-run curriculum: an env's first gum_objects_episodes episodes rebuild the line through the
+    # cubes, later ones (and evaluation, which has no episode counter) through the TCPs.
+    env = envs.make("bi_gather", image_size=32, gum_line="tcps", gum_objects_episodes=1)
+    task_step = jax.jit(env.task_step)
+    p_o = np.asarray(env.object_poses(state.pipeline_state))[:, :2]
+    tcp_rest = jnp.asarray(env.rest_tcp_task)  # the TCPs at rest, well off the cubes' line
+    info = dict(state.info, t=jnp.asarray(env.config.gum_interval - 1, jnp.int32))
+    n = env.config.gum_points
+    for done, (a, b) in ((0, p_o), (1, np.asarray(tcp_rest)[:, :2]), (None, np.asarray(tcp_rest)[:, :2])):
+        step_info = info if done is None else dict(info, episodes_done=jnp.asarray(done, jnp.int32))
+        gum = np.asarray(task_step(state.pipeline_state, step_info, tcp_rest)[3]["gum"])
+        assert np.allclose(np.cross(gum - a, b - a), 0.0, atol=1e-8), done
+        assert np.allclose(gum[0], a + (b - a) / (n + 1), atol=1e-6), done
 
 
 def test_bi_gather_perturbation_changes_velocity_by_impulse():

@@ -22,6 +22,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.gum_points = 10  # paper: n = 10 (tried 5, 10, 20)
     c.gum_interval = 75  # paper: h = 75 steps (tried 25, 50, 75, 100)
     c.gum_line = "objects"  # objects | tcps: the paper's curriculum trains on objects, then tcps
+    # The curriculum in one training run (one compilation, not two): with gum_line=tcps, each training env
+    # rebuilds its line through the objects for its first N episodes (wrappers' info['episodes_done']).
+    # Evaluation has no episode counter and uses gum_line.
+    c.gum_objects_episodes = 0
     c.perturbation_count = (0, 6)  # per episode, drawn uniformly (inclusive)
     c.perturbation_force_n = (1.0, 5.0)  # paper: U(1, 5) N on an object's centre
     c.perturbation_duration_s = c.sim_dt  # one physics step, as PyBullet applies an external force
@@ -87,6 +91,13 @@ class BiGather(BiTouchEnv):
     task = "bi_gather"
     eval_metrics = ("success", "steps_to_success", "perturbations")
 
+    def __init__(self, config: ml_collections.ConfigDict):
+        if config.gum_line not in ("objects", "tcps"):
+            raise ValueError(f"gum_line must be objects or tcps, got {config.gum_line!r}")
+        if config.gum_objects_episodes < 0:
+            raise ValueError(f"gum_objects_episodes must not be negative, got {config.gum_objects_episodes}")
+        super().__init__(config)
+
     def scene_objects(self):
         c = self.config
         half = tuple(s / 2 for s in c.cube_size_m)
@@ -123,9 +134,14 @@ class BiGather(BiTouchEnv):
                     gap_prev=jnp.linalg.norm(p_o[0] - p_o[1]))
         return pose, target, info
 
-    def _line(self, p_o, p_tcp):
+    def _line(self, p_o, p_tcp, info=None):
         """The GUM target line's end points: through the cube centres or through the TCPs."""
-        return p_o if self.config.gum_line == "objects" else p_tcp
+        c = self.config
+        if c.gum_line == "objects":
+            return p_o
+        if c.gum_objects_episodes and info is not None and "episodes_done" in info:
+            return jnp.where(info["episodes_done"] < c.gum_objects_episodes, p_o, p_tcp)
+        return p_tcp
 
     def goal_obs(self, info):
         # The policy sees the target line as the real robot can: its two end points are TCP-observable
@@ -160,7 +176,7 @@ class BiGather(BiTouchEnv):
         reward, terms = bi_gather_reward(p_o, th_o, tcp[:, :2], tcp[:, 3], p_ctrl, c.reward_config.scales)
         # GUM: rebuild the target line every gum_interval steps, then pull each cube to its subgoal.
         t = info["t"] + 1
-        line = self._line(p_o, tcp[:, :2])
+        line = self._line(p_o, tcp[:, :2], info)
         rebuild = (t % c.gum_interval) == 0
         gum = jnp.where(rebuild, gum_points(line[0], line[1], c.gum_points), info["gum"])
         th_c = jnp.arctan2(gum[-1, 1] - gum[0, 1], gum[-1, 0] - gum[0, 0])

@@ -33,10 +33,11 @@ class ResamplingAutoResetWrapper(Wrapper):
 
     Wraps the batched env; `base_reset` is the batched reset of the unwrapped env. The reset is computed
     only on steps where some env is done (lax.cond on the batch), so fixed-length episodes pay for one
-    reset per episode, not per step. Each env's reset key lives in info['reset_key'].
+    reset per episode, not per step. Each env's reset key lives in info['reset_key'], and the number of
+    episodes it has finished in info['episodes_done'] (what a per-env curriculum reads).
     """
 
-    _KEEP = ("steps", "truncation", "episode_done", "episode_metrics", "reset_key")
+    _KEEP = ("steps", "truncation", "episode_done", "episode_metrics", "reset_key", "episodes_done")
 
     def __init__(self, env, base_reset: Callable[[jax.Array], State]):
         super().__init__(env)
@@ -45,6 +46,7 @@ class ResamplingAutoResetWrapper(Wrapper):
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5EED))(rng)
+        state.info["episodes_done"] = jnp.zeros(rng.shape[:1], jnp.int32)
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -71,6 +73,7 @@ class ResamplingAutoResetWrapper(Wrapper):
 
         state = jax.lax.cond(jnp.any(done), with_fresh, lambda s: s, state)
         state.info["reset_key"] = next_keys
+        state.info["episodes_done"] = state.info["episodes_done"] + done.astype(jnp.int32)
         return state
 
 
