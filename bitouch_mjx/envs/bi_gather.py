@@ -24,7 +24,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.gum_line = "objects"  # objects | tcps: the paper's curriculum trains on objects, then tcps
     # The curriculum in one training run (one compilation, not two): with gum_line=tcps, each training env
     # rebuilds its line through the objects for its first N episodes (wrappers' info['episodes_done']).
-    # Evaluation has no episode counter and uses gum_line.
+    # Counted from the start of each run (a resumed run counts again); evaluation has no counter, uses gum_line.
     c.gum_objects_episodes = 0
     c.perturbation_count = (0, 6)  # per episode, drawn uniformly (inclusive)
     c.perturbation_force_n = (1.0, 5.0)  # paper: U(1, 5) N on an object's centre
