@@ -43,6 +43,7 @@ def main():
 
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes))
+    start = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state))[:, :, :2]
     first = np.full(args.episodes, -1)
     for t in range(env.config.episode_length):
         state = step(state, policy(state))
@@ -51,6 +52,15 @@ def main():
     steps = first[first > 0]
     print(f"bi_gather scripted steering: success {steps.size}/{args.episodes}", end="")
     print(f"; steps to success {steps.mean():.0f} (min {steps.min()}, max {steps.max()})" if steps.size else "")
+    # Both sensors at full speed close the gap by at most 2 x max speed x ctrl_dt a step: far starts run out of time.
+    closing = 2 * env.config.max_speed_mps * env.config.ctrl_dt * 1000
+    print(f"by start distance (the gap closes by at most {closing:.1f} mm a step, ε = "
+          f"{env.config.success_distance_m * 1000:.0f} mm):")
+    gap = np.linalg.norm(np.diff(start, axis=1)[:, 0], axis=-1) * 1000
+    for lo, hi in ((0, 200), (200, 250), (250, 300), (300, 350), (350, 500)):
+        k = (gap >= lo) & (gap < hi)
+        if k.any():
+            print(f"  {lo}-{hi} mm: {(first[k] > 0).sum()}/{k.sum()}")
 
 
 if __name__ == "__main__":
