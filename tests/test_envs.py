@@ -298,6 +298,8 @@ def test_bi_gather_gum_line_and_rebuild():
     assert float(info["gap_prev"]) == pytest.approx(gap0, abs=1e-6)
     _, _, m0, _ = task_step(d, info, tcp)
     assert float(m0["progress"]) == pytest.approx(gap0 - gap1, abs=1e-5)
+    assert float(m0["start_distance_mm"]) == pytest.approx(gap0 * 1000, abs=1e-3)
+    assert float(m1["start_distance_mm"]) == pytest.approx(gap0 * 1000, abs=1e-3)  # the start's, kept
     assert float(m1["progress"]) == pytest.approx(0.0, abs=1e-6)  # nothing moved between the two steps
 
 

@@ -89,7 +89,9 @@ def gum_subgoals(points, p_o):
 
 class BiGather(BiTouchEnv):
     task = "bi_gather"
-    eval_metrics = ("success", "steps_to_success", "perturbations")
+    # start_distance_mm: a 300-step episode cannot gather cubes that start much more than 390 mm apart (both
+    # sensors at full speed close the gap by 1 mm a step), so a table row is read against it.
+    eval_metrics = ("success", "steps_to_success", "perturbations", "start_distance_mm")
 
     def __init__(self, config: ml_collections.ConfigDict):
         if config.gum_line not in ("objects", "tcps"):
@@ -128,10 +130,11 @@ class BiGather(BiTouchEnv):
         direction = jax.random.uniform(k_dir, (max(n_max, 1),), minval=-jnp.pi, maxval=jnp.pi)
         which = jax.random.randint(k_obj, (max(n_max, 1),), 0, 2)
         line = self._line(p_o, rest[:, :2].at[:, 0].set(tcp_x).at[:, 1].set(p_o[:, 1]))
+        gap = jnp.linalg.norm(p_o[0] - p_o[1])
         info = dict(t=jnp.zeros((), jnp.int32), gum=gum_points(line[0], line[1], c.gum_points),
                     perturb_step=steps, perturb_force=force, perturb_dir=direction, perturb_obj=which,
                     perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0),
-                    gap_prev=jnp.linalg.norm(p_o[0] - p_o[1]))
+                    gap_prev=gap, gap_start=gap)
         return pose, target, info
 
     def _line(self, p_o, p_tcp, info=None):
@@ -196,5 +199,6 @@ class BiGather(BiTouchEnv):
         metrics = dict(terms, **gum_terms, progress=progress)
         metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
                        steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
-                       perturbations=info["perturbations"], line_angle_deg=jnp.rad2deg(wrap_angle(th_c)))
+                       perturbations=info["perturbations"], line_angle_deg=jnp.rad2deg(wrap_angle(th_c)),
+                       start_distance_mm=info["gap_start"] * 1000.0)
         return reward, done, metrics, info
