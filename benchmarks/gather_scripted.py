@@ -43,7 +43,7 @@ def main():
 
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes))
-    start = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state))[:, :, :2]
+    gap = np.asarray(state.info["gap_start"]) * 1000  # the cubes' start distance, mm
     first = np.full(args.episodes, -1)
     for t in range(env.config.episode_length):
         state = step(state, policy(state))
@@ -56,7 +56,6 @@ def main():
     closing = 2 * env.config.max_speed_mps * env.config.ctrl_dt * 1000
     print(f"by start distance (the gap closes by at most {closing:.1f} mm a step, ε = "
           f"{env.config.success_distance_m * 1000:.0f} mm):")
-    gap = np.linalg.norm(np.diff(start, axis=1)[:, 0], axis=-1) * 1000
     for lo, hi in ((0, 200), (200, 250), (250, 300), (300, 350), (350, 500)):
         k = (gap >= lo) & (gap < hi)
         if k.any():

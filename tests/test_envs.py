@@ -306,8 +306,7 @@ def test_bi_gather_gum_line_and_rebuild():
 def test_bi_gather_tcp_line_source():
     env = envs.make("bi_gather", image_size=32, gum_line="tcps")
     state = jax.jit(env.reset)(jax.random.PRNGKey(8))
-    tcp = np.asarray(env.task_frame(env.controller.measured_tcp(state.pipeline_state.site_xpos,
-                                                                state.pipeline_state.site_xmat)))[:, :2]
+    tcp = np.asarray(env.measured_tcp(state.pipeline_state))[:, :2]
     gum = np.asarray(state.info["gum"])
     assert np.allclose(np.cross(gum - tcp[0], tcp[1] - tcp[0]), 0.0, atol=1e-6)
     # The one-run curriculum: an env's first gum_objects_episodes episodes rebuild the line through the
