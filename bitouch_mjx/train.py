@@ -32,7 +32,7 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--num-timesteps", type=cli.positive_int, help="env steps to train for")
     p.add_argument("--seed", type=cli.non_negative_int)
     p.add_argument("--max-minutes", type=cli.positive_float,
-                   help="wall-clock budget: stop after the first epoch that ends past it (its checkpoint is kept)")
+                   help="wall-clock budget: stop at the end of the last epoch that fits it, judged by the last epoch's length (its checkpoint is kept)")
     p.add_argument("--logdir", type=Path, help="run directory (default runs/TASK-DATE-TIME)")
     p.add_argument("--image-mode", help="env image_mode (e.g. depth, indentation)")
     p.add_argument("--image-size", type=cli.positive_int, help="tactile image side in pixels")

@@ -144,6 +144,17 @@ def test_bad_sizes_and_divisibility_are_config_errors():
         driver.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
 
 
+def test_every_tasks_full_preset_is_a_valid_brax_config():
+    # env steps per update and gradient steps per update, as docs/results.md states them
+    expected = {"bi_push": (81_920, 256), "bi_gather": (81_920, 256), "bi_lift": (81_920, 256),
+                "bi_reorient": (163_840, 64)}
+    for task, (env_steps, grad_steps) in expected.items():
+        cfg = config.ppo_config(task, preset="full")
+        driver.check_config(cfg)
+        assert cfg.batch_size * cfg.num_minibatches * cfg.unroll_length == env_steps, task
+        assert cfg.num_minibatches * cfg.num_updates_per_batch == grad_steps, task
+
+
 def test_compat_shim_replicates_onto_every_device():
     compat.apply()
     compat.apply()  # idempotent
@@ -315,6 +326,24 @@ def test_max_minutes_stops_after_the_first_epoch_past_it_and_keeps_its_checkpoin
     assert summary["stopped_by_time_limit"] is True and summary["env_steps"] == 2048
     lines = [json.loads(line) for line in (logdir / "metrics.jsonl").read_text().splitlines()]
     assert any(line["step"] == 2048 and "perf/env_steps_per_s" in line for line in lines)
+
+
+def test_max_minutes_stops_before_an_epoch_that_would_end_past_it(monkeypatch):
+    clock = {"now": 1000.0}
+    monkeypatch.setattr(driver.time, "time", lambda: clock["now"])
+    reporter = driver.ProgressReporter(total_steps=10_000, step_offset=0, logdir=None, headline=None,
+                                       env_metrics=(), final_metrics=(), show_progress=False, user_fn=None,
+                                       time_limit_s=100.0)
+    epoch = {"training/policy_loss": 0.0}
+    clock["now"] += 70.0  # first epoch, compilation included: 70 s; 30 s left, no guide to the next one
+    reporter(1000, epoch)
+    clock["now"] += 20.0  # second epoch: 20 s; at 90 s another 20 s would end at 110 s
+    with pytest.raises(driver.TimeLimitReached):
+        reporter(2000, epoch)
+    clock["now"] += 20.0
+    reporter.start_time = clock["now"] - 75.0  # at 75 s after another 20 s epoch: 95 s still fits
+    reporter(3000, epoch)
+    assert reporter.last_epoch_s == 20.0
 
 
 def test_max_minutes_must_be_positive():

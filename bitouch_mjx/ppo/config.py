@@ -40,7 +40,7 @@ def _base(preset: str) -> dict[str, Any]:
         max_devices=0,  # 0: every local device; n: at most n (e.g. the 1-GPU half of a scaling test)
         log_training_metrics=True,  # episode metrics of the training rollouts to the bar and tensorboard
         num_eval_episodes=0,  # deterministic episodes run at each checkpoint (0: none)
-        max_minutes=0.0,  # wall-clock budget: stop after the first epoch that ends past it (0: none)
+        max_minutes=0.0,  # wall-clock budget: stop at the last epoch's end that fits it (0: none)
     )
     if preset == "cpu":
         return dict(
@@ -65,10 +65,14 @@ def _base(preset: str) -> dict[str, Any]:
             common,
             num_timesteps=20_000_000,
             num_envs=8192,
-            unroll_length=20,
-            batch_size=512,
-            num_minibatches=16,  # 512 x 16 = 8192 trajectories = 163,840 env steps per update
-            num_updates_per_batch=4,
+            # MuJoCo Playground's manipulation ratio: 256 x 32 = 8192 trajectories of 10 steps = 81,920 env
+            # steps per update, 8 passes = 256 gradient steps. Against 20-step unrolls, 16 x 512, 4 passes
+            # (1 gradient step per 2,560 env steps), at the same 3.5 minutes bi_push went 14.65 -> 10.8 mm
+            # (H100 -> H200, 2026-12-15/16; docs/results.md).
+            unroll_length=10,
+            batch_size=256,
+            num_minibatches=32,
+            num_updates_per_batch=8,
             num_evals=21,  # ~1 M steps per epoch: fine enough for --max-minutes to stop close to its budget
             num_eval_episodes=0,
             learning_rate=5e-4,  # large batches take a larger step than the original's 3e-4
@@ -87,6 +91,9 @@ _TASK_OVERRIDES: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {},  # the 10-minute CPU budget, not the task, sets the size here
     "full": {
         "bi_lift": {"num_timesteps": 30_000_000},
+        # bi_reorient did better with fewer, larger updates: 21/32 successes in 3.6 min against 14/32 in
+        # 3.8 min with the ratio above (docs/results.md, 2026-12-16).
+        "bi_reorient": {"unroll_length": 20, "batch_size": 512, "num_minibatches": 16, "num_updates_per_batch": 4},
     },
 }
 

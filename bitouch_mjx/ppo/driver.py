@@ -44,7 +44,7 @@ class ConfigError(ValueError):
 
 
 class TimeLimitReached(Exception):
-    """Raised at the end of the first epoch past max_minutes (its checkpoint is already written); caught
+    """Raised at the end of the last epoch that fits max_minutes (its checkpoint is already written); caught
     by train(), which then finishes as usual. brax's loop has no stop hook, so an exception is the way out."""
 
 
@@ -247,6 +247,8 @@ class ProgressReporter:
         self.last_epoch_time = self.start_time
         self.last_epoch_step = 0
         self.first_epoch_end: tuple[float, int] | None = None
+        self.epochs_done = 0
+        self.last_epoch_s = 0.0  # wall clock of the last epoch (the first one includes compilation)
         self.last_scalars: dict[str, float] = {}
         self.position = 0
         self.bar = None
@@ -286,9 +288,14 @@ class ProgressReporter:
         except Exception as e:  # noqa: BLE001 - a logging failure must not kill (or hang) a training run
             print(f"warning: progress reporting failed: {e!r}")
         # Only at an epoch's end: brax calls this on the host then, after the epoch's checkpoint.
-        if (epoch_end and self.time_limit_s > 0 and 0 < step < self.total_steps
-                and time.time() - self.start_time >= self.time_limit_s):
+        if epoch_end and self.time_limit_s > 0 and 0 < step < self.total_steps and self.out_of_time():
             raise TimeLimitReached(step)
+
+    def out_of_time(self) -> bool:
+        """The budget is spent, or another epoch as long as the last would end past it. The first epoch's
+        length is not a guide (it includes compilation), so after it only a spent budget stops the run."""
+        next_epoch_s = self.last_epoch_s if self.epochs_done > 1 else 0.0
+        return time.time() - self.start_time + next_epoch_s >= self.time_limit_s
 
     def _report(self, step: int, metrics: Mapping[str, Any], epoch_end: bool) -> None:
         now = time.time()
@@ -320,6 +327,8 @@ class ProgressReporter:
             scalars["perf/env_steps_per_s_overall"] = step / max(now - self.start_time, 1e-9)
             if self.first_epoch_end is None:
                 self.first_epoch_end = (now, step)
+            self.epochs_done += 1
+            self.last_epoch_s = dt
             self.last_epoch_time, self.last_epoch_step = now, step
         global_step = self.step_offset + step
         self._write(global_step, scalars)
