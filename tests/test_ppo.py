@@ -282,6 +282,27 @@ def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
     assert networks.TACTILE_OBS_KEY in state.obs and "tactile" not in state.obs
 
 
+def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
+    env = fake_env.make(image_size=8)
+    n, length = 16, 5
+    wrapped = driver.make_wrap_env_fn(("final_error_mm", "success"), stagger_episodes=True)(env, episode_length=length)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+    offset = np.asarray(state.info["steps"])
+    assert np.all((offset >= 0) & (offset < length)) and len(np.unique(offset)) > 1
+    step = jax.jit(wrapped.step)
+    first_done = np.full(n, -1)
+    for t in range(1, 2 * length + 1):
+        state = step(state, jnp.zeros((n, 4)))
+        done = np.asarray(state.done) == 1
+        assert np.all(np.asarray(state.info["truncation"])[done] == 1)  # a time limit, not a failure
+        first_done[(first_done < 0) & done] = t
+        second = done & (first_done > 0) & (first_done < t)
+        assert np.all(t - first_done[second] == length)  # every later episode runs the full length
+    assert np.array_equal(first_done, length - offset)
+    unstaggered = driver.make_wrap_env_fn(("success",))(env, episode_length=length)
+    assert np.all(np.asarray(jax.jit(unstaggered.reset)(jax.random.split(jax.random.PRNGKey(0), n)).info["steps"]) == 0)
+
+
 def test_a_non_finite_observation_is_zeroed_and_counted():
     class NaNEnv(fake_env.FakeTouchEnv):
         def step(self, state, action):

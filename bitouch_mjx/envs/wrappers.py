@@ -39,14 +39,22 @@ class ResamplingAutoResetWrapper(Wrapper):
 
     _KEEP = ("steps", "truncation", "episode_done", "episode_metrics", "reset_key", "episodes_done")
 
-    def __init__(self, env, base_reset: Callable[[jax.Array], State]):
+    def __init__(self, env, base_reset: Callable[[jax.Array], State], stagger_length: int = 0):
         super().__init__(env)
         self._base_reset = base_reset
+        self._stagger_length = int(stagger_length)
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5EED))(rng)
         state.info["episodes_done"] = jnp.zeros(rng.shape[:1], jnp.int32)
+        if self._stagger_length > 0:
+            # Each env's first episode is cut (truncated) to a random 1..L steps. Otherwise every env resets
+            # on the same step all run long, and an update of 8,192 envs x 10 steps sees one 10-step phase
+            # of the episode at a time.
+            offset = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 0x57A6), (), 0,
+                                                           self._stagger_length))(rng)
+            state.info["steps"] = offset.astype(state.info["steps"].dtype)
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -78,10 +86,12 @@ class ResamplingAutoResetWrapper(Wrapper):
 
 
 def wrap_for_training(env: Env, episode_length: int, action_repeat: int = 1, randomization_fn=None,
-                      final_metrics: tuple = ()) -> Env:
-    """Drop-in for brax.envs.wrappers.training.wrap: vmap, episode bookkeeping, resampling auto-reset."""
+                      final_metrics: tuple = (), stagger_episodes: bool = False) -> Env:
+    """Drop-in for brax.envs.wrappers.training.wrap: vmap, episode bookkeeping, resampling auto-reset;
+    with `stagger_episodes` each env's first episode ends after a random 1..episode_length steps."""
     if randomization_fn is not None:
         raise ValueError("randomization_fn is not supported: the envs randomise per episode in reset()")
     wrapped = FinalMetricsEpisodeWrapper(brax_training.VmapWrapper(env), episode_length, action_repeat,
                                          tuple(final_metrics))
-    return ResamplingAutoResetWrapper(wrapped, jax.vmap(env.reset))
+    return ResamplingAutoResetWrapper(wrapped, jax.vmap(env.reset),
+                                      stagger_length=episode_length if stagger_episodes else 0)

@@ -40,6 +40,9 @@ def _base(preset: str) -> dict[str, Any]:
         max_devices=0,  # 0: every local device; n: at most n (e.g. the 1-GPU half of a scaling test)
         log_training_metrics=True,  # episode metrics of the training rollouts to the bar and tensorboard
         num_eval_episodes=0,  # deterministic episodes run at each checkpoint (0: none)
+        # Cut each env's first episode to a random length so that the envs do not reset in lockstep (an update
+        # of the full preset sees 10 steps of every env; in lockstep all from one phase of the episode).
+        stagger_episodes=False,
         max_minutes=0.0,  # wall-clock budget: stop at the last epoch's end that fits it (0: none)
     )
     if preset == "cpu":

@@ -112,13 +112,13 @@ def headline_metric(env) -> str | None:
     return names[0] if names else None
 
 
-def make_wrap_env_fn(final_metrics: tuple[str, ...]):
+def make_wrap_env_fn(final_metrics: tuple[str, ...], stagger_episodes: bool = False):
     """A brax `wrap_env_fn`: agent obs names, then the envs' training wrappers (vmap, episode bookkeeping
-    with final metrics, auto-reset onto a freshly sampled episode)."""
+    with final metrics, auto-reset onto a freshly sampled episode, optionally staggered episode starts)."""
 
     def wrap(env, episode_length: int = 1000, action_repeat: int = 1, randomization_fn=None):
         return wrap_for_training(AgentObservationWrapper(env), episode_length, action_repeat, randomization_fn,
-                                 final_metrics)
+                                 final_metrics, stagger_episodes)
 
     return wrap
 
@@ -488,7 +488,7 @@ def train(task: str,
         max_devices_per_host=ndev,
         num_envs=int(ppo_cfg.num_envs),
         episode_length=episode_length,
-        wrap_env_fn=make_wrap_env_fn(final_metrics),
+        wrap_env_fn=make_wrap_env_fn(final_metrics, bool(ppo_cfg.get("stagger_episodes", False))),
         learning_rate=float(ppo_cfg.learning_rate),
         entropy_cost=float(ppo_cfg.entropy_cost),
         discounting=float(ppo_cfg.discounting),
