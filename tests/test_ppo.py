@@ -153,6 +153,8 @@ def test_every_tasks_full_preset_is_a_valid_brax_config():
         driver.check_config(cfg)
         assert cfg.batch_size * cfg.num_minibatches * cfg.unroll_length == env_steps, task
         assert cfg.num_minibatches * cfg.num_updates_per_batch == grad_steps, task
+        assert cfg.stagger_episodes, task  # every GPU result since 2026-12-16 is staggered
+    assert not config.ppo_config("bi_push", preset="cpu").stagger_episodes
 
 
 def test_compat_shim_replicates_onto_every_device():

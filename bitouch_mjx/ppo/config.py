@@ -42,6 +42,7 @@ def _base(preset: str) -> dict[str, Any]:
         num_eval_episodes=0,  # deterministic episodes run at each checkpoint (0: none)
         # Cut each env's first episode to a random length so that the envs do not reset in lockstep (an update
         # of the full preset sees 10 steps of every env; in lockstep all from one phase of the episode).
+        # On in 'full' (measured there); off here, where 32 envs' updates were never seen to swing with it.
         stagger_episodes=False,
         max_minutes=0.0,  # wall-clock budget: stop at the last epoch's end that fits it (0: none)
     )
@@ -76,6 +77,9 @@ def _base(preset: str) -> dict[str, Any]:
             batch_size=256,
             num_minibatches=32,
             num_updates_per_batch=8,
+            # bi_reorient in 4.8 min (H200, 2026-12-16): 32/32 with it, 0/32 without; bi_push 15/20 whole
+            # path in 2.8 min with it, 13/20 in 3.5 min without (docs/results.md).
+            stagger_episodes=True,
             num_evals=21,  # ~1 M steps per epoch: fine enough for --max-minutes to stop close to its budget
             num_eval_episodes=0,
             learning_rate=5e-4,  # large batches take a larger step than the original's 3e-4
