@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             # Keys added since the checkpoint was written take their defaults.
             ppo_cfg = ml_collections.ConfigDict(
                 {**ppo_config_lib.ppo_config(args.task, "cpu").to_dict(), **restored_config["ppo"]})
-            env_overrides = dict(restored_config.get("env_overrides", {}))
+            env_overrides = _continue_curriculum(dict(restored_config.get("env_overrides", {})), restored_config)
             with ppo_cfg.unlocked():
                 ppo_cfg.env = {}  # the resumed run's env overrides already include its preset's
         else:
@@ -130,6 +130,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"checkpoint: {result.checkpoint}")
         print(f"evaluate:   python -m bitouch_mjx.evaluate --checkpoint {logdir}")
     return 0
+
+
+def _continue_curriculum(env_overrides: dict, restored_config: dict) -> dict:
+    """A resumed run's envs start with no episodes counted, so a per-env curriculum would begin again
+    (bi_gather's gum_objects_episodes: object-line episodes first). Take off the episode rounds the
+    checkpoint's envs finished; rounded down, so no env gets fewer object-line episodes than asked."""
+    first = int(env_overrides.get("gum_objects_episodes", 0))
+    if first <= 0:
+        return env_overrides
+    length = int(restored_config["env_config"]["episode_length"])
+    rounds = int(restored_config.get("step", 0)) // (int(restored_config["ppo"]["num_envs"]) * length)
+    return {**env_overrides, "gum_objects_episodes": max(0, first - rounds)}
 
 
 def _backend() -> str:
