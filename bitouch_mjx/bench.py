@@ -4,10 +4,13 @@ and PPO training steps/s. Prints JSON (and writes it with --json).
     python -m bitouch_mjx.bench                                   # every task; num_envs 64 … 16384 on GPU
     python -m bitouch_mjx.bench --tasks bi_push --num-envs 1024,8192 --image-size 128 --json bench.json
     python -m bitouch_mjx.bench --no-train --images on
+    python -m bitouch_mjx.bench --tasks bi_reorient --num-envs 8192,32768 --steps 10 --images on --image-size 128 \
+        --no-train --set sim_dt=0.0142857                         # any env config key, as train's --set
 
 Env steps/s: a jitted scan of --steps vmapped env steps with uniform random actions, timed after a first
 (compiling) run; steps/s = num_envs x steps / wall clock. "images off" sets the env key tactile_enabled to
-False (skipped where the task has no such key). Training steps/s: the driver with the chosen preset for
+False (skipped where the task has no such key). Each row also gives the physics substeps per env step and
+how many worlds went unstable (non-finite state, zeroed by the env) during the last timed run. Training steps/s: the driver with the chosen preset for
 --train-timesteps steps, measured as env steps / wall clock after the first epoch (compilation excluded)
 and overall.
 """
@@ -46,6 +49,8 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--preset", choices=("cpu", "full"), help="training preset (default: cpu on CPU, else full)")
     p.add_argument("--train-num-envs", type=cli.positive_int, help="num_envs for training (default: the preset's)")
     p.add_argument("--train-timesteps", type=cli.positive_int, help="training env steps (default 3 epochs' worth)")
+    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
+                   help="env config key for every benchmarked env (e.g. sim_dt=0.0142857); repeatable")
     p.add_argument("--json", dest="json_path", type=Path)
     return p
 
@@ -64,25 +69,28 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (num_envs, action_size), minval=-1.0, maxval=1.0)
-            return vstep(s, a), ()
+            s = vstep(s, a)
+            return s, s.metrics.get("unstable", jnp.zeros(num_envs))
 
-        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state
+        state, unstable = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state, jnp.sum(jnp.any(unstable > 0, axis=0))
 
     run = jax.jit(run, donate_argnums=0)
     t0 = time.time()
     state = reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
-    state = run(state, jax.random.PRNGKey(1))
+    state, unstable = run(state, jax.random.PRNGKey(1))
     jax.block_until_ready(state)
     compile_s = time.time() - t0
     times = []
     for i in range(repeats):
         t = time.time()
-        state = run(state, jax.random.PRNGKey(2 + i))
+        state, unstable = run(state, jax.random.PRNGKey(2 + i))
         jax.block_until_ready(state)
         times.append(time.time() - t)
     best = min(times)
     return dict(task=task, num_envs=num_envs, steps_per_env=steps, overrides=_plain(overrides),
+                substeps=getattr(env, "n_substeps", None),
+                unstable_worlds=int(unstable),
                 env_steps_per_s=num_envs * steps / best, env_steps_per_s_mean=num_envs * steps * len(times) / sum(times),
                 first_run_s=compile_s, ok=True, finite=bool(jnp.all(jnp.isfinite(state.reward))))
 
@@ -137,11 +145,17 @@ def main(argv: list[str] | None = None) -> int:
         env=[],
         train=[],
     )
+    bases = {}
+    for task in chosen:  # every bad --set fails here, before anything runs
+        default = registry.default_config(task)
+        base = {"image_size": args.image_size} if args.image_size is not None and "image_size" in default else {}
+        try:
+            bases[task] = cli.env_overrides(task, args.settings, base)
+        except Exception as e:  # noqa: BLE001 - UsageError or driver.ConfigError: one line, exit 2
+            return cli.fail(PROG, f"{task}: {e}")
     for task in chosen:
         default = registry.default_config(task)
-        base = {}
-        if args.image_size is not None and "image_size" in default:
-            base["image_size"] = args.image_size
+        base = bases[task]
         variants = []
         if args.images in ("both", "on"):
             variants.append(("on", dict(base, tactile_enabled=True) if "tactile_enabled" in default else dict(base)))

@@ -1,6 +1,7 @@
 """The command-line tools reject bad input with exit code 2 and one line on stderr, and write nothing."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -94,10 +95,28 @@ def test_evaluate_rejects_bad_input_with_one_line_and_exit_2(make_argv, capsys, 
     _assert_one_line(err)
 
 
-def test_bench_rejects_an_unknown_task(capsys):
-    code, err = _run_in_process(bench.main, ["--tasks", "no_such_task", "--no-train"], capsys)
+@pytest.mark.parametrize("argv", [
+    ["--tasks", "no_such_task", "--no-train"],
+    ["--tasks", "bi_reorient", "--no-train", "--set", "no_such_key=1"],
+    ["--tasks", "bi_reorient", "--no-train", "--set", "sim_dt=fast"],
+], ids=["unknown-task", "unknown-env-key", "bad-value"])
+def test_bench_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path):
+    out = tmp_path / "bench.json"
+    code, err = _run_in_process(bench.main, [*argv, "--json", str(out)], capsys)
     assert code == 2
     _assert_one_line(err)
+    assert not out.exists()
+
+
+def test_bench_applies_env_settings_and_counts_unstable_worlds(capsys, tmp_path):
+    out = tmp_path / "bench.json"
+    code, _ = _run_in_process(bench.main, ["--tasks", fake_env.FAKE_TASK, "--num-envs", "4", "--steps", "3", "--repeats", "1",
+                                           "--images", "on", "--no-train", "--set", "speed_per_step=0.05",
+                                           "--json", str(out)], capsys)
+    assert code == 0
+    (row,) = json.loads(out.read_text())["env"]
+    assert row["ok"] and row["num_envs"] == 4 and row["env_steps_per_s"] > 0
+    assert row["overrides"]["speed_per_step"] == 0.05 and row["unstable_worlds"] == 0
 
 
 @pytest.mark.parametrize("argv", [
