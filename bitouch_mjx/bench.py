@@ -10,9 +10,9 @@ and PPO training steps/s. Prints JSON (and writes it with --json).
 Env steps/s: a jitted scan of --steps vmapped env steps with uniform random actions, timed after a first
 (compiling) run; steps/s = num_envs x steps / wall clock. "images off" sets the env key tactile_enabled to
 False (skipped where the task has no such key). Each row also gives the physics substeps per env step and
-how many worlds went unstable (non-finite state, zeroed by the env) during the last timed run. Training steps/s: the driver with the chosen preset for
---train-timesteps steps, measured as env steps / wall clock after the first epoch (compilation excluded)
-and overall.
+how many worlds went unstable (non-finite state, zeroed by the env) during the last timed run. Training
+steps/s: the driver with the chosen preset for --train-timesteps steps, measured as env steps / wall clock
+after the first epoch (compilation excluded) and overall.
 """
 from __future__ import annotations
 
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     with cli.quiet_stdout():
         import jax
 
-        from bitouch_mjx.ppo import registry
+        from bitouch_mjx.ppo import driver, registry
 
     tasks = tuple(registry.task_names())
     chosen = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tasks
@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         base = {"image_size": args.image_size} if args.image_size is not None and "image_size" in default else {}
         try:
             bases[task] = cli.env_overrides(task, args.settings, base)
-        except Exception as e:  # noqa: BLE001 - UsageError or driver.ConfigError: one line, exit 2
+        except (cli.UsageError, driver.ConfigError) as e:
             return cli.fail(PROG, f"{task}: {e}")
     for task in chosen:
         default = registry.default_config(task)

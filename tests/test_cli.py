@@ -108,11 +108,11 @@ def test_bench_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path
     assert not out.exists()
 
 
-def test_bench_applies_env_settings_and_counts_unstable_worlds(capsys, tmp_path):
+def test_bench_applies_env_settings(capsys, tmp_path):
     out = tmp_path / "bench.json"
-    code, _ = _run_in_process(bench.main, ["--tasks", fake_env.FAKE_TASK, "--num-envs", "4", "--steps", "3", "--repeats", "1",
-                                           "--images", "on", "--no-train", "--set", "speed_per_step=0.05",
-                                           "--json", str(out)], capsys)
+    argv = ["--tasks", fake_env.FAKE_TASK, "--num-envs", "4", "--steps", "3", "--repeats", "1", "--images", "on",
+            "--no-train", "--set", "speed_per_step=0.05", "--json", str(out)]
+    code, _ = _run_in_process(bench.main, argv, capsys)
     assert code == 0
     (row,) = json.loads(out.read_text())["env"]
     assert row["ok"] and row["num_envs"] == 4 and row["env_steps_per_s"] > 0

@@ -42,7 +42,7 @@ def _base(preset: str) -> dict[str, Any]:
         num_eval_episodes=0,  # deterministic episodes run at each checkpoint (0: none)
         # Cut each env's first episode to a random length so that the envs do not reset in lockstep (an update
         # of the full preset sees 10 steps of every env; in lockstep all from one phase of the episode).
-        # On in 'full' (measured there); off here, where 32 envs' updates were never seen to swing with it.
+        # On in 'full', where it was measured; off in 'cpu', where it was not.
         stagger_episodes=False,
         max_minutes=0.0,  # wall-clock budget: stop at the last epoch's end that fits it (0: none)
     )
