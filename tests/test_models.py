@@ -514,6 +514,30 @@ def test_core_pressed_2mm_pushes_back_k_times_depth(k, c, expected_n):
     assert force == pytest.approx(k * -core_x, rel=0.02)  # the force is the spring's
 
 
+@pytest.mark.parametrize("armature", [0.2, 0.6])
+def test_wrist_servo_step_response_is_critically_damped_at_sqrt_kp_over_inertia(armature):
+    """A 0.01 rad set-point step on the wrist (a vertical axis: no gravity load). kp = 3000 N m/rad on the
+    armature (the links beyond add ~1e-4 kg m²) gives w = sqrt(kp / I): 122 rad/s at 0.2, 71 at 0.6;
+    critically damped, 90 % of the step is reached at w t = 3.89 (1 - (1 + w t) exp(-w t) = 0.9)."""
+    model = scene.build_model(scene.SceneConfig(arm_armature_kgm2=armature, timestep_s=0.001))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    act = model.actuator("arm1/j4").id
+    qadr = model.jnt_qposadr[model.actuator_trnid[act, 0]]
+    data.ctrl[:] = data.qpos[model.jnt_qposadr[model.actuator_trnid[:, 0]]]
+    start = data.qpos[qadr]
+    data.ctrl[act] += 0.01
+    response = []
+    for _ in range(400):
+        mujoco.mj_step(model, data)
+        response.append((data.qpos[qadr] - start) / 0.01)
+    response = np.array(response)
+    t90 = (np.argmax(response >= 0.9) + 1) * 0.001
+    assert t90 == pytest.approx(3.89 / np.sqrt(3000.0 / armature), rel=0.08)
+    assert response.max() < 1.01  # no overshoot to speak of: critically damped
+    assert response[-1] == pytest.approx(1.0, abs=1e-3)
+
+
 def test_core_rests_centred_under_gravity():
     """The core's springs read zero with nothing touching (the shear signal is contact only)."""
     for name in LAYOUT_NAMES:

@@ -42,6 +42,7 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         table_height_m=lay.scene.table_height_m,
         skin_stiffness_npm=lay.scene.skin_stiffness_npm,
         skin_damping_nspm=lay.scene.skin_damping_nspm,
+        arm_armature_kgm2=lay.scene.arm_armature_kgm2,
         tip_friction=lay.scene.tip_friction,
         table_friction=lay.scene.table_friction,
         solver_iterations=lay.scene.iterations,
@@ -77,6 +78,7 @@ class BiTouchEnv(Env):
         scene_cfg = dataclasses.replace(
             lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
             skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
+            arm_armature_kgm2=config.arm_armature_kgm2,
             tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
             iterations=config.solver_iterations, impratio=config.impratio, objects=tuple(self.scene_objects()))
         shift = np.array([0.0, 0.0, dz, 0.0])

@@ -39,6 +39,10 @@ class SceneConfig:
     table_size_m: tuple = (1.0, 0.5)
     skin_stiffness_npm: float = 500.0  # TacTip core spring, normal and tangential (N/m)
     skin_damping_nspm: float = 0.0  # (N s/m)
+    # Rotor inertia reflected at each arm joint: with the servos' kp = 3000 N m/rad it sets their natural
+    # frequency (0.2: ~122 rad/s at the wrist). A heavier one rings less at long physics steps (0.6 lets
+    # bi_reorient run at 16.7 ms; docs/results.md).
+    arm_armature_kgm2: float = 0.2
     tip_friction: float = 0.65  # tip-object
     table_friction: float = 0.065  # object-table
     object_friction: float = 0.3  # object-object
@@ -98,7 +102,10 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     for arm in ARMS:
         pos, yaw = arm_base_pose(arm, cfg.base_spacing_m)
         frame = wb.add_frame(pos=pos, quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
-        spec.attach(mujoco.MjSpec.from_file(str(ASSETS / "mg400.xml")), frame=frame, prefix=f"{arm}/")
+        mg400 = mujoco.MjSpec.from_file(str(ASSETS / "mg400.xml"))
+        for j in mg400.joints:
+            j.armature = cfg.arm_armature_kgm2  # the servos' dampratio="1" is resolved against it at compile
+        spec.attach(mg400, frame=frame, prefix=f"{arm}/")
         spec.attach(_tactip_spec(cfg), site=spec.site(f"{arm}/flange"), prefix=f"{arm}/")
     gtype = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
              "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE}
