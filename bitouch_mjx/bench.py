@@ -150,12 +150,11 @@ def main(argv: list[str] | None = None) -> int:
         default = registry.default_config(task)
         base = {"image_size": args.image_size} if args.image_size is not None and "image_size" in default else {}
         try:
-            bases[task] = cli.env_overrides(task, args.settings, base)
+            bases[task] = default, cli.env_overrides(task, args.settings, base)
         except (cli.UsageError, driver.ConfigError) as e:
             return cli.fail(PROG, f"{task}: {e}")
     for task in chosen:
-        default = registry.default_config(task)
-        base = bases[task]
+        default, base = bases[task]
         variants = []
         if args.images in ("both", "on"):
             variants.append(("on", dict(base, tactile_enabled=True) if "tactile_enabled" in default else dict(base)))

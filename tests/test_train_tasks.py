@@ -64,7 +64,7 @@ def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
 def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_path, monkeypatch):
     # A checkpoint of 8 envs at 2 × 8 × 20 steps: every env has finished two 20-step episodes of the three
     # it was to train on the object line, so one is left; an explicit --set still wins.
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver, registry
 
     ckpt = tmp_path / "run" / "checkpoints" / f"{320:012d}"
     (ckpt / checkpoint.PARAMS_NAME).mkdir(parents=True)
@@ -73,7 +73,7 @@ def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_pa
     overrides = {"gum_line": "tcps", "gum_objects_episodes": 3, "episode_length": EPISODE, "image_size": 8}
     (ckpt / checkpoint.CONFIG_NAME).write_text(json.dumps(
         {"task": "bi_gather", "step": 2 * 8 * EPISODE, "ppo": ppo, "env_overrides": overrides,
-         "env_config": {**envs.make("bi_gather", image_size=8).config.to_dict(), **overrides}}, default=list))
+         "env_config": {**registry.default_config("bi_gather").to_dict(), **overrides}}, default=list))
     seen = []
 
     def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
