@@ -49,8 +49,8 @@ class ResamplingAutoResetWrapper(Wrapper):
         state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5EED))(rng)
         state.info["episodes_done"] = jnp.zeros(rng.shape[:1], jnp.int32)
         if self._stagger_length > 0:
-            # Each env's first episode is cut (truncated) to a random 1..L steps. Otherwise every env resets
-            # on the same step all run long, and an update of 8,192 envs x 10 steps sees one 10-step phase
+            # Each env's first episode is cut (truncated) to a random 1..L steps. Otherwise all envs reset on
+            # the same step for the whole run, and an update of 8,192 envs x 10 steps sees one 10-step phase
             # of the episode at a time.
             offset = jax.vmap(lambda k: jax.random.randint(jax.random.fold_in(k, 0x57A6), (), 0,
                                                            self._stagger_length))(rng)

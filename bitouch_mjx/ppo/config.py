@@ -77,8 +77,9 @@ def _base(preset: str) -> dict[str, Any]:
             batch_size=256,
             num_minibatches=32,
             num_updates_per_batch=8,
-            # bi_reorient in 4.8 min (H200, 2026-12-16): 32/32 with it, 0/32 without; bi_push 15/20 whole
-            # path in 2.8 min with it, 13/20 in 3.5 min without (docs/results.md).
+            # bi_reorient in 4.8 min (H200, 2026-12-16), seed 0: 32/32 with it, 0/32 without (seed 1 with it:
+            # 0/32, still learning); bi_push 15/20 whole path in 2.8 min with it, 13/20 in 3.5 min without
+            # (docs/results.md).
             stagger_episodes=True,
             num_evals=21,  # ~1 M steps per epoch: fine enough for --max-minutes to stop close to its budget
             num_eval_episodes=0,
@@ -99,7 +100,7 @@ _TASK_OVERRIDES: dict[str, dict[str, dict[str, Any]]] = {
     "full": {
         "bi_lift": {"num_timesteps": 30_000_000},
         # bi_reorient did better with fewer, larger updates: 21/32 successes in 3.6 min against 14/32 in
-        # 3.8 min with the ratio above (docs/results.md, 2026-12-16).
+        # 3.8 min with the ratio above, both unstaggered (docs/results.md, 2026-12-16).
         "bi_reorient": {"unroll_length": 20, "batch_size": 512, "num_minibatches": 16, "num_updates_per_batch": 4},
     },
 }
