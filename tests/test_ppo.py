@@ -145,14 +145,13 @@ def test_bad_sizes_and_divisibility_are_config_errors():
 
 
 def test_every_tasks_full_preset_is_a_valid_brax_config():
-    # env steps per update and gradient steps per update, as docs/results.md states them
-    expected = {"bi_push": (81_920, 256), "bi_gather": (81_920, 256), "bi_lift": (81_920, 256),
-                "bi_reorient": (163_840, 64)}
-    for task, (env_steps, grad_steps) in expected.items():
+    # Playground's ratio for every task, as docs/results.md states it: 81,920 env steps and 256 gradient
+    # steps per update
+    for task in ("bi_push", "bi_gather", "bi_lift", "bi_reorient"):
         cfg = config.ppo_config(task, preset="full")
         driver.check_config(cfg)
-        assert cfg.batch_size * cfg.num_minibatches * cfg.unroll_length == env_steps, task
-        assert cfg.num_minibatches * cfg.num_updates_per_batch == grad_steps, task
+        assert cfg.batch_size * cfg.num_minibatches * cfg.unroll_length == 81_920, task
+        assert cfg.num_minibatches * cfg.num_updates_per_batch == 256, task
         assert cfg.stagger_episodes, task  # every GPU result since 2026-12-16 is staggered
     assert not config.ppo_config("bi_push", preset="cpu").stagger_episodes
 

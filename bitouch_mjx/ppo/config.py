@@ -72,14 +72,15 @@ def _base(preset: str) -> dict[str, Any]:
             # MuJoCo Playground's manipulation ratio: 256 x 32 = 8192 trajectories of 10 steps = 81,920 env
             # steps per update, 8 passes = 256 gradient steps. Against 20-step unrolls, 16 x 512, 4 passes
             # (1 gradient step per 2,560 env steps), at the same 3.5 minutes bi_push went 14.65 -> 10.8 mm
-            # (H100 -> H200, 2026-12-15/16; docs/results.md).
+            # (H100 -> H200, 2026-12-15/16); staggered, bi_reorient's seeds 1 and 2 reached 95 % training
+            # success at 8.7 M and 7.3 M env steps with it, seed 1 not at 16 M without (H200, 2026-12-16).
             unroll_length=10,
             batch_size=256,
             num_minibatches=32,
             num_updates_per_batch=8,
-            # bi_reorient in 4.8 min (H200, 2026-12-16), seed 0: 32/32 with it, 0/32 without (seed 1 with it:
-            # 0/32, still learning); bi_push 15/20 whole path in 2.8 min with it, 13/20 in 3.5 min without
-            # (docs/results.md).
+            # bi_reorient in 4.6-4.8 min (H200, 2026-12-16), seed 0: 32/32 with it, 0/32 without; seeds 1 and
+            # 2 with it and the ratio above: 32/32 each. bi_push 15/20 whole path in 2.8 min with it, 13/20
+            # in 3.5 min without (docs/results.md).
             stagger_episodes=True,
             num_evals=21,  # ~1 M steps per epoch: fine enough for --max-minutes to stop close to its budget
             num_eval_episodes=0,
@@ -99,9 +100,6 @@ _TASK_OVERRIDES: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {},  # the 10-minute CPU budget, not the task, sets the size here
     "full": {
         "bi_lift": {"num_timesteps": 30_000_000},
-        # bi_reorient did better with fewer, larger updates: 21/32 successes in 3.6 min against 14/32 in
-        # 3.8 min with the ratio above, both unstaggered (docs/results.md, 2026-12-16).
-        "bi_reorient": {"unroll_length": 20, "batch_size": 512, "num_minibatches": 16, "num_updates_per_batch": 4},
     },
 }
 
