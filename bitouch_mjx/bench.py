@@ -12,7 +12,8 @@ Env steps/s: a jitted scan of --steps vmapped env steps with uniform random acti
 False (skipped where the task has no such key). Each row also gives the physics substeps per env step and
 how many worlds went unstable (non-finite state, zeroed by the env) during the last timed run. Training
 steps/s: the driver with the chosen preset for --train-timesteps steps, measured as env steps / wall clock
-after the first epoch (compilation excluded) and overall.
+after the first epoch (compilation excluded) and overall. The first run's time (first_run_s) is a compile
+time only with a cold compilation cache (`JAX_COMPILATION_CACHE_DIR=` turns the cache off; README).
 """
 from __future__ import annotations
 
@@ -127,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         from bitouch_mjx.ppo import driver, registry
+    cli.use_compilation_cache()
 
     tasks = tuple(registry.task_names())
     chosen = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tasks

@@ -41,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         import numpy as np
 
         from bitouch_mjx.ppo import checkpoint, driver, evaluation, registry
+    cli.use_compilation_cache()
 
     try:
         try:

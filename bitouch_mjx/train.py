@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with cli.quiet_stdout():
         from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, registry
+    cli.use_compilation_cache()
 
     try:
         tasks = registry.task_names()

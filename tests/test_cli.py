@@ -141,3 +141,18 @@ def test_a_nested_env_key_reaches_make_as_its_whole_section():
     assert cfg.learning_rate == 1e-3
     assert overrides["reward_config"] == {"scales": {"distance": 2.5}}
     assert fake_env.make(**overrides).config.reward_config.scales.distance == 2.5
+
+
+@pytest.mark.parametrize("user_setting, expected", [(None, "{xdg}/bitouch_mjx/jax"), ("{tmp}/mine", "{tmp}/mine"),
+                                                    ("", "None")])
+def test_the_clis_compilation_cache_defaults_to_the_users_cache_dir_and_respects_jax_s_variable(
+        tmp_path, user_setting, expected):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
+    if user_setting is not None:
+        env["JAX_COMPILATION_CACHE_DIR"] = user_setting.format(tmp=tmp_path)
+    code = "from bitouch_mjx.ppo import cli; print(cli.use_compilation_cache())"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == expected.format(xdg=tmp_path / "xdg", tmp=tmp_path)

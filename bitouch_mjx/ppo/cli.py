@@ -1,10 +1,13 @@
-"""What the command-line tools share: one-line errors with exit code 2, and `--set key=value` handling."""
+"""What the command-line tools share: one-line errors with exit code 2, `--set key=value` handling, and a
+persistent compilation cache."""
 from __future__ import annotations
 
 import argparse
 import contextlib
 import io
+import os
 import sys
+from pathlib import Path
 from typing import Any, Iterable
 
 import ml_collections
@@ -21,6 +24,19 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str):  # noqa: D401 - argparse's signature
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def use_compilation_cache() -> Path | None:
+    """Keep XLA's compiled programs between runs, since MJX compiles for minutes on a CPU. The cache lives in
+    $XDG_CACHE_HOME/bitouch_mjx/jax (~/.cache/...) unless JAX_COMPILATION_CACHE_DIR names another place
+    (empty: no cache) or this process has set one already. Returns the directory in use."""
+    import jax
+
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ and not jax.config.jax_compilation_cache_dir:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        jax.config.update("jax_compilation_cache_dir", str(base / "bitouch_mjx" / "jax"))
+    path = jax.config.jax_compilation_cache_dir
+    return Path(path) if path else None
 
 
 def fail(prog: str, message: str) -> int:
