@@ -25,7 +25,6 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
@@ -107,7 +106,7 @@ def main() -> None:
         q = np.asarray(end.qpos)
         ref = q if ref is None else ref
         finite = np.isfinite(q).all(axis=1)
-        nefc = int(mjx.make_data(m)._impl.efc_J.shape[0])
+        nefc = int(mjx.make_data(m)._impl.efc_J.shape[0])  # mjx 3.17 keeps the JAX backend's arrays in _impl
         row = dict(variant=name, num_envs=n, substeps=n_sub, nbody=m.nbody, nefc=nefc,
                    substeps_per_s=n * n_sub / min(times), env_steps_per_s_physics=n / min(times),
                    compile_s=compile_s, nonfinite_worlds=int((~finite).sum()),
