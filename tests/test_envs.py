@@ -409,3 +409,22 @@ def test_bi_lift_sensors_start_within_the_indentation_range_of_the_end_faces():
     lo, hi = env.config.start_indentation_range_m
     assert np.all(indentation >= lo - 1e-6) and np.all(indentation <= hi + 1e-6)
     assert np.ptp(indentation) > 1e-3  # drawn per episode, not one fixed start
+
+
+def test_the_cpu_copy_of_a_reset_state_has_the_episodes_object_and_no_mujoco_warning():
+    import mujoco
+
+    env, reset, _ = compiled("bi_reorient")
+    state = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(5), N)))
+    model, data = env.to_mujoco(state)  # what evaluate --video renders
+    b, g = int(env._obj_bodies[0]), int(env._obj_geoms[0])
+    size, mass = np.asarray(state.info["object"].size[0]), float(state.info["object"].mass[0])
+    a, bb, c = 2 * size  # full edge lengths (m)
+    assert model.geom_size[g] == pytest.approx(size)
+    assert model.body_mass[b] == pytest.approx(mass)
+    # solid box: I_xx = m (b² + c²) / 12, and so on (kg m²)
+    assert model.body_inertia[b] == pytest.approx(mass / 12 * np.array([bb**2 + c**2, a**2 + c**2, a**2 + bb**2]),
+                                                  rel=1e-5)
+    # positions as the MJX state has them (m), and no warning (a reset state's mass matrix is zero in MJX)
+    assert data.xpos[b] == pytest.approx(np.asarray(state.pipeline_state.xpos[b]), abs=1e-5)
+    assert all(w.number == 0 for w in data.warning)

@@ -26,5 +26,5 @@ def test_the_quickstart_notebook_reorients_the_object_with_the_shipped_policy(tm
     assert results.metrics["success"][0] == 1.0
     assert results.metrics["orientation_error_deg"][0] < 3.4  # the paper's figure
     assert ns["strip"].max() > 0  # the sensors press on the object: the images are not blank
-    assert (tmp_path / "reorient_tactile.gif").stat().st_size > 0
+    assert (tmp_path / "reorient.gif").stat().st_size > 0
     assert np.isfinite(results.metrics["translation_error_mm"]).all()

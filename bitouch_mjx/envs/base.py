@@ -64,6 +64,13 @@ class ObjectParams:
     mass: jax.Array  # (n_obj,) kg
 
 
+def box_inertia(size, mass):
+    """(n_obj, 3) principal inertia (kg m²) of solid boxes from half-sizes (n_obj, 3) and masses (n_obj,).
+    Spheres and capsules in these tasks are not randomised, so the box formula serves every object."""
+    sx, sy, sz = size[:, 0], size[:, 1], size[:, 2]
+    return mass[:, None] / 3.0 * jnp.stack([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2], -1)
+
+
 class BiTouchEnv(Env):
     """Base env: the scene, the TCP controller, the tactile images and the instability guard."""
 
@@ -212,9 +219,7 @@ class BiTouchEnv(Env):
     def _model(self, obj: ObjectParams) -> mjx.Model:
         m = self.mjx_model
         g, b = self._obj_geoms, self._obj_bodies
-        # Box inertia from half-sizes; spheres/capsules in these tasks are not randomised.
-        sx, sy, sz = obj.size[:, 0], obj.size[:, 1], obj.size[:, 2]
-        inertia = obj.mass[:, None] / 3.0 * jnp.stack([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2], -1)
+        inertia = box_inertia(obj.size, obj.mass)
         return m.replace(
             geom_size=m.geom_size.at[g].set(obj.size),
             geom_rbound=m.geom_rbound.at[g].set(jnp.linalg.norm(obj.size, axis=-1)),
@@ -273,7 +278,12 @@ class BiTouchEnv(Env):
         obj = state.info["object"]
         model.geom_size[self._obj_geoms] = np.asarray(obj.size)
         model.body_mass[self._obj_bodies] = np.asarray(obj.mass)
+        model.body_inertia[self._obj_bodies] = np.asarray(box_inertia(obj.size, obj.mass))  # as _model does
         d = mujoco.MjData(model)
-        mjx.get_data_into(d, model, state.pipeline_state)
+        # The state alone, and mj_forward derives the rest: a reset state's mass matrix is still zero (reset
+        # runs kinematics only), and copying it whole (mjx.get_data_into) makes MuJoCo warn that it is singular.
+        src = state.pipeline_state
+        d.time = float(src.time)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = np.asarray(src.qpos), np.asarray(src.qvel), np.asarray(src.ctrl)
         mujoco.mj_forward(model, d)
         return model, d
