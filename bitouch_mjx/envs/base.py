@@ -65,8 +65,8 @@ class ObjectParams:
 
 
 def box_inertia(size, mass):
-    """(n_obj, 3) principal inertia (kg m²) of solid boxes from half-sizes (n_obj, 3) and masses (n_obj,).
-    Spheres and capsules in these tasks are not randomised, so the box formula serves every object."""
+    """(n_obj, 3) principal inertia (kg m²) of solid boxes from half-sizes (n_obj, 3) and masses (n_obj,): every
+    task's objects are boxes (a sphere's or capsule's half-sizes would give a wrong, singular inertia)."""
     sx, sy, sz = size[:, 0], size[:, 1], size[:, 2]
     return mass[:, None] / 3.0 * jnp.stack([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2], -1)
 
