@@ -20,7 +20,6 @@ this large even for equivalent models) and how many worlds went non-finite. Vari
 """
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
@@ -31,7 +30,7 @@ from mujoco import mjx
 
 from bitouch_mjx.models import scene
 from bitouch_mjx.models.sim import physics_steps
-from bitouch_mjx.ppo import cli, registry
+from bitouch_mjx.ppo import cli, driver, registry
 
 
 def variants(cfg: scene.SceneConfig) -> dict:
@@ -66,17 +65,28 @@ def variants(cfg: scene.SceneConfig) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--task", default="bi_reorient")
-    p.add_argument("--num-envs", type=int, default=8192)
-    p.add_argument("--warmup", type=int, default=5, help="random-action env steps before timing")
-    p.add_argument("--repeats", type=int, default=3)
+    p = cli.OneLineParser(description=__doc__.splitlines()[0])  # bad input: one line, exit 2
+    p.add_argument("--task", default="bi_reorient", choices=registry.task_names())
+    p.add_argument("--num-envs", type=cli.positive_int, default=8192)
+    p.add_argument("--warmup", type=cli.positive_int, default=5, help="random-action env steps before timing")
+    p.add_argument("--repeats", type=cli.positive_int, default=3)
     p.add_argument("--only", help="comma-separated variant names (default: all)")
-    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[])
+    p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
+                   help="env config key, as train's --set; repeatable")
     p.add_argument("--json")
     args = p.parse_args()
-    overrides = cli.env_overrides(args.task, args.settings, {"tactile_enabled": False})
+    try:
+        overrides = cli.env_overrides(args.task, args.settings, {"tactile_enabled": False})
+    except (cli.UsageError, driver.ConfigError) as e:
+        p.error(str(e))
     env = registry.make(args.task, **overrides)
+    chosen = variants(env.scene_config)
+    if args.only:
+        names = [v.strip() for v in args.only.split(",") if v.strip()]
+        unknown = sorted(set(names) - set(chosen))
+        if unknown:
+            p.error(f"unknown variant(s) {', '.join(unknown)}; choose from {', '.join(chosen)}")
+        chosen = {k: v for k, v in chosen.items() if k in names or k == "as_built"}
     n, n_sub = args.num_envs, env.n_substeps
 
     def warm(state, key):
@@ -88,9 +98,6 @@ def main() -> None:
     start = jax.jit(warm)(state, jax.random.PRNGKey(1)).pipeline_state
     qpos, qvel, ctrl = start.qpos, start.qvel, start.ctrl
     rows, ref = [], None
-    chosen = variants(env.scene_config)
-    if args.only:
-        chosen = {k: v for k, v in chosen.items() if k in args.only.split(",") or k == "as_built"}
     for name, m in chosen.items():
         mx = mjx.put_model(m)
         d = jax.vmap(lambda q, v, c: mjx.make_data(m).replace(qpos=q, qvel=v, ctrl=c))(qpos, qvel, ctrl)
