@@ -6,12 +6,21 @@ from pathlib import Path
 
 import numpy as np
 
+from tiny import TINY_NET
+
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
 
-def _run(name: str) -> dict:
+def _run(name: str, replace: dict[str, str] | None = None) -> dict:
+    """Runs the notebook's code cells; `replace` maps the start of a line of its source (exactly one line
+    must start so) to the line to run instead."""
     cells = json.loads((NOTEBOOKS / name).read_text())["cells"]
-    source = "\n\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+    lines = "\n\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code").split("\n")
+    for start, new in (replace or {}).items():
+        at = [i for i, line in enumerate(lines) if line.startswith(start)]
+        assert len(at) == 1, f"{name}: {len(at)} lines start with {start!r}"
+        lines[at[0]] = new
+    source = "\n".join(lines)
     namespace: dict = {"__name__": "__main__"}
     exec(compile(source, name, "exec"), namespace)  # noqa: S102 - the notebook is this repository's own
     return namespace
@@ -28,3 +37,24 @@ def test_the_quickstart_notebook_reorients_the_object_with_the_shipped_policy(tm
     assert ns["strip"].max() > 0  # the sensors press on the object: the images are not blank
     assert (tmp_path / "reorient.gif").stat().st_size > 0
     assert np.isfinite(results.metrics["translation_error_mm"]).all()
+
+
+# tests/tiny.py's network and a few hundred env steps: the notebook's code path, in about a minute and a half
+TINY = {**{f"network.{k}": ",".join(map(str, v)) if isinstance(v, tuple) else str(v) for k, v in TINY_NET.items()},
+        "num_envs": "8", "batch_size": "8", "num_minibatches": "4", "unroll_length": "8", "num_evals": "3",
+        "num_updates_per_batch": "2", "num_timesteps": "512"}
+TINY_ENV = {"image_size": "16", "episode_length": "16"}  # episodes end within the run and the evaluation
+
+
+def test_the_training_notebook_trains_writes_a_checkpoint_and_evaluates_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the run directory goes under ./runs
+    ns = _run("train.ipynb", {"SETTINGS = {}": f"SETTINGS = {TINY!r}",
+                                "ENV_SETTINGS = {}": f"ENV_SETTINGS = {TINY_ENV!r}"})
+    assert ns["LOGDIR"].parts[0] == "runs" and (tmp_path / ns["LOGDIR"] / "config.json").is_file()
+    assert ns["run_config"]["ppo"]["num_timesteps"] == 512  # the settings reached the run
+    assert ns["run_config"]["env_config"]["episode_length"] == 16
+    assert ns["result"].checkpoint is not None and ns["result"].checkpoint.is_dir()
+    assert ns["curve"] and all(np.isfinite(reward) for _, reward, _ in ns["curve"])
+    assert ns["results"].num_episodes == 4
+    for name in ns["metrics"]:
+        assert np.isfinite(ns["results"].metrics[name]).all(), name
