@@ -17,6 +17,9 @@ this large even for equivalent models) and how many worlds went non-finite. Vari
   tol1e-6    solver tolerance 1e-6 instead of 1e-8 (Newton stops earlier once every world has converged)
   no_contact contacts disabled
   no_constr  all constraints disabled (contacts and limits)
+  rigid_arms the arms' joints and servos removed, static bodies fused: the TacTips' cores keep their skin
+             joints, the object its free joint (22 -> 12 dofs). An upper bound on what driving the TacTips
+             kinematically (mocap bodies instead of servoed arms) would save; the arms do not move here.
 """
 from __future__ import annotations
 
@@ -34,13 +37,19 @@ from bitouch_mjx.ppo import cli, driver, registry
 
 
 def variants(cfg: scene.SceneConfig) -> dict:
-    def built(fuse=False, arm_limits=True):
+    def built(fuse=False, arm_limits=True, arm_joints=True):
         spec = scene.build_spec(cfg)
         spec.compiler.fusestatic = fuse
+        arm = [j for j in spec.joints if "/core_" not in j.name and j.type != mujoco.mjtJoint.mjJNT_FREE]
         if not arm_limits:
-            for j in spec.joints:
-                if "/core_" not in j.name and j.type != mujoco.mjtJoint.mjJNT_FREE:
-                    j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+            for j in arm:
+                j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+        if not arm_joints:
+            names = {j.name for j in arm}
+            for a in [a for a in spec.actuators if a.target in names]:
+                spec.delete(a)
+            for j in arm:
+                spec.delete(j)
         return spec.compile()
 
     def opt(m, **kw):
@@ -61,7 +70,20 @@ def variants(cfg: scene.SceneConfig) -> dict:
         "tol1e-6": opt(built(), tolerance=1e-6),
         "no_contact": opt(built(), disableflags=int(dsbl.mjDSBL_CONTACT)),
         "no_constr": opt(built(), disableflags=int(dsbl.mjDSBL_CONSTRAINT)),
+        "rigid_arms": built(fuse=True, arm_joints=False),
     }
+
+
+def joint_columns(m: mujoco.MjModel, ref: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """Where m's qpos and qvel entries sit in ref's (the same joints by name; m may lack some of ref's)."""
+    qpos, qvel = [], []
+    for j in range(m.njnt):
+        r = ref.joint(m.joint(j).name).id
+        nq = {0: 7, 1: 4}.get(int(m.jnt_type[j]), 1)
+        nv = {0: 6, 1: 3}.get(int(m.jnt_type[j]), 1)
+        qpos += range(ref.jnt_qposadr[r], ref.jnt_qposadr[r] + nq)
+        qvel += range(ref.jnt_dofadr[r], ref.jnt_dofadr[r] + nv)
+    return np.array(qpos, dtype=int), np.array(qvel, dtype=int)
 
 
 def main() -> None:
@@ -98,9 +120,11 @@ def main() -> None:
     start = jax.jit(warm)(state, jax.random.PRNGKey(1)).pipeline_state
     qpos, qvel, ctrl = start.qpos, start.qvel, start.ctrl
     rows, ref = [], None
+    as_built = chosen["as_built"]
     for name, m in chosen.items():
         mx = mjx.put_model(m)
-        d = jax.vmap(lambda q, v, c: mjx.make_data(m).replace(qpos=q, qvel=v, ctrl=c))(qpos, qvel, ctrl)
+        iq, iv = joint_columns(m, as_built)
+        d = jax.vmap(lambda q, v, c: mjx.make_data(m).replace(qpos=q[iq], qvel=v[iv], ctrl=c[:m.nu]))(qpos, qvel, ctrl)
         f = jax.jit(jax.vmap(lambda d: physics_steps(mx, d, d.ctrl, n_sub)))
         t0 = time.time()
         end = jax.block_until_ready(f(d))
@@ -110,17 +134,18 @@ def main() -> None:
             t = time.time()
             jax.block_until_ready(f(d))
             times.append(time.time() - t)
-        q = np.asarray(end.qpos)
+        q = np.full((n, as_built.nq), np.nan)
+        q[:, iq] = np.asarray(end.qpos)  # as_built's layout; joints the variant lacks stay NaN
         ref = q if ref is None else ref
-        finite = np.isfinite(q).all(axis=1)
+        finite = np.isfinite(q[:, iq]).all(axis=1)
         nefc = int(mjx.make_data(m)._impl.efc_J.shape[0])  # mjx 3.17 keeps the JAX backend's arrays in _impl
-        row = dict(variant=name, num_envs=n, substeps=n_sub, nbody=m.nbody, nefc=nefc,
+        row = dict(variant=name, num_envs=n, substeps=n_sub, nbody=m.nbody, nv=m.nv, nefc=nefc,
                    substeps_per_s=n * n_sub / min(times), env_steps_per_s_physics=n / min(times),
                    compile_s=compile_s, nonfinite_worlds=int((~finite).sum()),
-                   max_dqpos_vs_as_built=float(np.nanmax(np.abs(q - ref)[finite])) if finite.any() else None)
+                   max_dqpos_vs_as_built=float(np.nanmax(np.abs(q - ref)[finite][:, iq])) if finite.any() else None)
         rows.append(row)
         print(f"{name:>18}: {row['substeps_per_s'] / 1e6:6.3f} M substeps/s, {row['env_steps_per_s_physics']:>9,.0f}"
-              f" env steps/s (physics only), nefc {row['nefc']}, nbody {row['nbody']}, max |dqpos| "
+              f" env steps/s (physics only), nv {m.nv}, nefc {row['nefc']}, nbody {row['nbody']}, max |dqpos| "
               f"{row['max_dqpos_vs_as_built']}, compile {compile_s:.1f} s", flush=True)
     out = dict(device=jax.local_devices()[0].device_kind, jax=jax.__version__, task=args.task,
                overrides={k: v for k, v in overrides.items()}, rows=rows)
