@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiny import TINY_NET
+from tiny import TINY_SETTINGS
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 
@@ -39,10 +39,8 @@ def test_the_quickstart_notebook_reorients_the_object_with_the_shipped_policy(tm
     assert np.isfinite(results.metrics["translation_error_mm"]).all()
 
 
-# tests/tiny.py's network and a few hundred env steps: the notebook's code path, in about a minute and a half
-TINY = {**{f"network.{k}": ",".join(map(str, v)) if isinstance(v, tuple) else str(v) for k, v in TINY_NET.items()},
-        "num_envs": "8", "batch_size": "8", "num_minibatches": "4", "unroll_length": "8", "num_evals": "3",
-        "num_updates_per_batch": "2", "num_timesteps": "512"}
+# tests/tiny.py's settings and 512 env steps: the notebook's code path in about a minute and a half
+TINY = {**dict(s.split("=", 1) for s in TINY_SETTINGS), "num_envs": "8", "num_timesteps": "512"}
 TINY_ENV = {"image_size": "16", "episode_length": "16"}  # episodes end within the run and the evaluation
 
 
