@@ -146,7 +146,8 @@ def main() -> None:
         rows.append(row)
         print(f"{name:>18}: {row['substeps_per_s'] / 1e6:6.3f} M substeps/s, {row['env_steps_per_s_physics']:>9,.0f}"
               f" env steps/s (physics only), nv {m.nv}, nefc {row['nefc']}, nbody {row['nbody']}, max |dqpos| "
-              f"{row['max_dqpos_vs_as_built']}, compile {compile_s:.1f} s", flush=True)
+              f"{row['max_dqpos_vs_as_built']}, non-finite worlds {row['nonfinite_worlds']}, compile {compile_s:.1f} s",
+              flush=True)
     out = dict(device=jax.local_devices()[0].device_kind, jax=jax.__version__, task=args.task,
                overrides={k: v for k, v in overrides.items()}, rows=rows)
     if args.json:
