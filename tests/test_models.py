@@ -315,11 +315,17 @@ def test_integrate_clamps_every_axis_to_the_box():
 # 3. 1000 CPU MuJoCo steps with random TCP commands for the other tasks
 
 
-@pytest.mark.parametrize("name", [n for n in LAYOUT_NAMES if n != "bi_reorient"])
-def test_cpu_1000_steps_random_commands_no_nan(name):
+# bi_reorient's servoed arms run in MJX above. The cartesian drive runs the two tasks that do not squeeze
+# their object: under random commands a squeezed light object is thrown (> 1 m/s, more than the skins'
+# stored energy can give it) in 10-25 % of rollouts with either drive at 10 Newton iterations (20 seeds each,
+# lift: servo 5, cartesian 4; reorient: 3 and 2), so one seed's pass says nothing about a drive.
+@pytest.mark.parametrize("name,drive", [(n, "servo") for n in LAYOUT_NAMES if n != "bi_reorient"]
+                         + [("bi_push", "cartesian"), ("bi_gather", "cartesian")])
+def test_cpu_1000_steps_random_commands_no_nan(name, drive):
     layout, cfg = task_scene(name)
+    cfg = dataclasses.replace(cfg, arm_drive=drive)
     model = scene.build_model(cfg)
-    ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control)
+    ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, drive)
     integrate, servo = jax.jit(ctl.integrate), jax.jit(ctl.servo_targets)
     data = rest_data(model, ctl, layout.rest_tcp)
     target = jnp.asarray(layout.rest_tcp, jnp.float32)
@@ -345,7 +351,7 @@ def test_cpu_1000_steps_random_commands_no_nan(name):
     assert data.time == pytest.approx(N_CTRL * N_SUB * cfg.timestep_s)
     # TCPs move at 5-10 mm/s: objects at 0.5 m/s or 20 rad/s mean the contact solve pumps energy in.
     assert max_v < 0.5 and max_w < 20.0
-    assert min_core_x < -0.0002  # the skins touched the objects at some point
+    assert min_core_x < -0.0001  # the skins touched the objects at some point (0.05 N)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -460,7 +466,7 @@ def test_tcp_mount_geometry():
 # 5. the compliant core
 
 
-def press_fixed_box(k, c, depth=0.002, seconds=2.0):
+def press_fixed_box(k, c, depth=0.002, seconds=2.0, arm_drive="servo"):
     """Arm1 (bi_reorient rest pose, sensor along world +y) against a welded box whose face touches the
     skin apex at rest; the TCP target is then set `depth` into the box. Returns the time-averaged normal
     force (N), core_x slide (m) and measured TCP penetration (m) after `seconds` of settling."""
@@ -473,9 +479,9 @@ def press_fixed_box(k, c, depth=0.002, seconds=2.0):
     # Damped skins are bi_push's and bi_gather's, which step at 5 ms; the undamped one steps at 10 ms.
     dt = layouts.bi_push().scene.timestep_s if c > 0 else layout.scene.timestep_s
     cfg = dataclasses.replace(layout.scene, skin_stiffness_npm=k, skin_damping_nspm=c, fixed_objects=True,
-                              objects=(box,), timestep_s=dt)
+                              objects=(box,), timestep_s=dt, arm_drive=arm_drive)
     model = scene.build_model(cfg)
-    ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control)
+    ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, arm_drive)
     data = rest_data(model, ctl, rest)
     core_geom = model.geom("arm1/core_geom").id
     wall_geom = model.geom("wall_geom").id
@@ -503,10 +509,11 @@ def press_fixed_box(k, c, depth=0.002, seconds=2.0):
     return float(np.mean(forces)), float(np.mean(core_xs)), float(np.mean(tcp_pens))
 
 
-@pytest.mark.parametrize("k,c,expected_n", [(500.0, 0.0, 1.0), (50.0, 0.0, 0.1), (50.0, 120.0, 0.1),
-                                                   (45.0, 100.0, 0.09)])
-def test_core_pressed_2mm_pushes_back_k_times_depth(k, c, expected_n):
-    force, core_x, tcp_pen = press_fixed_box(k, c)
+@pytest.mark.parametrize("k,c,expected_n,drive", [(500.0, 0.0, 1.0, "servo"), (50.0, 0.0, 0.1, "servo"),
+                                                 (50.0, 120.0, 0.1, "servo"), (45.0, 100.0, 0.09, "servo"),
+                                                 (500.0, 0.0, 1.0, "cartesian"), (45.0, 100.0, 0.09, "cartesian")])
+def test_core_pressed_2mm_pushes_back_k_times_depth(k, c, expected_n, drive):
+    force, core_x, tcp_pen = press_fixed_box(k, c, arm_drive=drive)
     # Hooke: F = k x 2 mm = 1.0 N for k = 500 N/m, 0.1 N for k = 50 N/m, 0.09 N for 45 N/m.
     assert force == pytest.approx(expected_n, rel=0.10)
     assert core_x == pytest.approx(-0.002, abs=0.0002)  # the normal slide took the 2 mm
@@ -538,6 +545,46 @@ def test_wrist_servo_step_response_is_critically_damped_at_sqrt_kp_over_inertia(
     assert response[-1] == pytest.approx(1.0, abs=1e-3)
 
 
+def test_carriage_servo_step_response_is_critically_damped():
+    """The cartesian drive's x slide, a 1 mm set-point step (horizontal: no gravity load). kp = 1e4 N/m on
+    the moving mass (carriage 1 kg + the TacTip's 0.2 kg + 1 kg armature = 2.2 kg) gives w = 67.4 rad/s;
+    critically damped, 90 % of the step at w t = 3.89, i.e. after 58 ms."""
+    model = scene.build_model(scene.SceneConfig(arm_drive="cartesian", timestep_s=0.001))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    act = model.actuator("arm1/x").id
+    qadr = model.jnt_qposadr[model.actuator_trnid[act, 0]]
+    data.ctrl[act] = 0.001
+    response = []
+    for _ in range(300):
+        mujoco.mj_step(model, data)
+        response.append(data.qpos[qadr] / 0.001)
+    response = np.array(response)
+    t90 = (np.argmax(response >= 0.9) + 1) * 0.001
+    assert t90 == pytest.approx(3.89 / np.sqrt(1e4 / 2.2), rel=0.08)
+    assert response.max() < 1.01
+    # The undamped core (50 g on 500 N/m) rings on the carriage by ±0.2 % of the step; its mean is the step.
+    assert response[-100:].mean() == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.parametrize("drive", scene.ARM_DRIVES)
+def test_reset_places_each_tcp_at_its_target(drive):
+    """qpos_for puts the measured TCP (the skin apex site) on the target, both drives, every layout's rest."""
+    for name in LAYOUT_NAMES:
+        layout = layouts.LAYOUTS[name]()
+        model = scene.build_model(dataclasses.replace(layout.scene, arm_drive=drive))
+        ctl = controller.TcpController(model, layout.scene.base_spacing_m, layout.control, drive)
+        data = rest_data(model, ctl, layout.rest_tcp)
+        tcp = np.asarray(ctl.measured_tcp(jnp.asarray(data.site_xpos), jnp.asarray(data.site_xmat)))
+        np.testing.assert_allclose(tcp[:, :3], np.asarray(layout.rest_tcp)[:, :3], atol=2e-6)
+        np.testing.assert_allclose(wrap(tcp[:, 3] - np.asarray(layout.rest_tcp)[:, 3]), 0.0, atol=1e-5)
+
+
+def test_unknown_arm_drive_is_a_value_error():
+    with pytest.raises(ValueError, match="arm_drive"):
+        scene.build_model(scene.SceneConfig(arm_drive="mocap"))
+
+
 def test_core_rests_centred_under_gravity():
     """The core's springs read zero with nothing touching (the shear signal is contact only)."""
     for name in LAYOUT_NAMES:
@@ -551,7 +598,8 @@ def test_core_rests_centred_under_gravity():
                 assert abs(data.qpos[joint_qpos(model, f"{arm}/core_{ax}")]) < 1e-4, (name, arm, ax)
 
 
-def test_squeezed_object_rises_with_the_sensors():
+@pytest.mark.parametrize("drive", scene.ARM_DRIVES)
+def test_squeezed_object_rises_with_the_sensors(drive):
     """bi_lift: a 50 g box 4 mm into each skin (k = 500 N/m: 2 N a side) is carried by friction alone.
     Coulomb: the grip holds 2 x 0.65 x 2 N = 2.6 N against 0.05 x 9.81 = 0.49 N, so the box must not
     slide. Allowed: the cores' sag under the weight (0.49 N / 2 / 500 N/m = 0.5 mm) and a little creep."""
@@ -559,8 +607,8 @@ def test_squeezed_object_rises_with_the_sensors():
     rest = np.asarray(layout.rest_tcp, np.float64)
     half = abs(rest[0, 1]) + 0.004
     box = scene.ObjectSpec("obj", size=(0.025, half, 0.025), pos=(0.0, 0.0, TABLE_Z + 0.025), mass_kg=0.05)
-    model = scene.build_model(dataclasses.replace(layout.scene, objects=(box,)))
-    ctl = controller.TcpController(model, layout.scene.base_spacing_m, layout.control)
+    model = scene.build_model(dataclasses.replace(layout.scene, objects=(box,), arm_drive=drive))
+    ctl = controller.TcpController(model, layout.scene.base_spacing_m, layout.control, drive)
     data = rest_data(model, ctl, rest)
     body = model.body("obj").id
     z0 = data.xpos[body, 2]

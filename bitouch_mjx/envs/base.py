@@ -43,6 +43,7 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         skin_stiffness_npm=lay.scene.skin_stiffness_npm,
         skin_damping_nspm=lay.scene.skin_damping_nspm,
         arm_armature_kgm2=lay.scene.arm_armature_kgm2,
+        arm_drive=lay.scene.arm_drive,  # servo | cartesian (models/scene.py)
         tip_friction=lay.scene.tip_friction,
         table_friction=lay.scene.table_friction,
         solver_iterations=lay.scene.iterations,
@@ -85,7 +86,7 @@ class BiTouchEnv(Env):
         scene_cfg = dataclasses.replace(
             lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
             skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
-            arm_armature_kgm2=config.arm_armature_kgm2,
+            arm_armature_kgm2=config.arm_armature_kgm2, arm_drive=config.arm_drive,
             tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
             iterations=config.solver_iterations, impratio=config.impratio, objects=tuple(self.scene_objects()))
         shift = np.array([0.0, 0.0, dz, 0.0])
@@ -97,7 +98,7 @@ class BiTouchEnv(Env):
         self.scene_config = scene_cfg
         self.mj_model = scene.build_model(scene_cfg)
         self.mjx_model = mjx.put_model(self.mj_model)
-        self.controller = TcpController(self.mj_model, config.base_spacing_m, control_cfg)
+        self.controller = TcpController(self.mj_model, config.base_spacing_m, control_cfg, config.arm_drive)
         self.rest_tcp = np.asarray(lay.rest_tcp, np.float32) + shift.astype(np.float32)
         self.rest_tcp_task = self.rest_tcp - np.array([*self._origin, 0.0], np.float32)
         self.n_substeps = int(round(config.ctrl_dt / config.sim_dt))

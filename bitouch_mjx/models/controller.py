@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from bitouch_mjx.models import mg400
-from bitouch_mjx.models.scene import ARMS, arm_base_pose
+from bitouch_mjx.models.scene import ARMS, DRIVE_JOINTS, arm_base_pose
 
 AXES = ("x", "y", "rz")
 
@@ -40,14 +40,15 @@ def _rotz(yaw):
 class TcpController:
     """Maps TCP targets to joint-servo set-points for both arms. Pure jax.numpy; arrays are per arm (2, 4)."""
 
-    def __init__(self, model: mujoco.MjModel, base_spacing_m: float, cfg: ControlConfig):
+    def __init__(self, model: mujoco.MjModel, base_spacing_m: float, cfg: ControlConfig, arm_drive: str = "servo"):
         self.cfg = cfg
+        self.arm_drive = arm_drive
         poses = [arm_base_pose(a, base_spacing_m) for a in ARMS]
         self.base_pos = np.stack([p for p, _ in poses])
         self.base_yaw = np.array([y for _, y in poses])
         self.low = np.asarray(cfg.workspace_low, np.float32)
         self.high = np.asarray(cfg.workspace_high, np.float32)
-        names = ("j1", "j2", "j3", "j3w", "j4")
+        names = DRIVE_JOINTS[arm_drive]
         self.qpos_adr = np.array([[model.jnt_qposadr[model.joint(f"{a}/{n}").id] for n in names] for a in ARMS])
         self.ctrl_adr = np.array([[model.actuator(f"{a}/{n}").id for n in names] for a in ARMS])
         self.tcp_site = np.array([model.site(f"{a}/tcp").id for a in ARMS])
@@ -101,15 +102,19 @@ class TcpController:
         ok = self.reachable(candidate)
         return jnp.where(ok[:, None], candidate, target)
 
+    def drive_joints(self, target):
+        """(2, n) positions of the drive's joints (scene.DRIVE_JOINTS) that put the TCPs at `target` (2, 4)."""
+        if self.arm_drive == "cartesian":
+            return mg400.tcp_to_flange(self.to_mount(target))
+        return mg400.serial_joint_angles(self.tcp_ik(target))
+
     def servo_targets(self, target):
         """Actuator set-points (nu,) for TCP targets (2, 4)."""
-        serial = mg400.serial_joint_angles(self.tcp_ik(target))
-        return jnp.zeros(self.nu).at[self.ctrl_adr.reshape(-1)].set(serial.reshape(-1))
+        return jnp.zeros(self.nu).at[self.ctrl_adr.reshape(-1)].set(self.drive_joints(target).reshape(-1))
 
     def qpos_for(self, qpos, target):
-        """qpos with both arms placed at the joint angles of TCP targets (2, 4) (for resets)."""
-        serial = mg400.serial_joint_angles(self.tcp_ik(target))
-        return qpos.at[self.qpos_adr.reshape(-1)].set(serial.reshape(-1))
+        """qpos with both arms placed at TCP targets (2, 4) (for resets)."""
+        return qpos.at[self.qpos_adr.reshape(-1)].set(self.drive_joints(target).reshape(-1))
 
     def measured_tcp(self, site_xpos, site_xmat):
         """Measured TCP poses (2, 4) from MuJoCo/MJX site arrays (nsite, 3) and (nsite, 3, 3)."""

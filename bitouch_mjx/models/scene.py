@@ -18,6 +18,9 @@ import numpy as np
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "mjcf"
 ARMS = ("arm1", "arm2")
+ARM_DRIVES = ("servo", "cartesian")
+# The joints (and their servos) that move each arm's flange, per drive.
+DRIVE_JOINTS = {"servo": ("j1", "j2", "j3", "j3w", "j4"), "cartesian": ("x", "y", "z", "yaw")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +58,13 @@ class SceneConfig:
     # Friction-to-normal impedance ratio. MuJoCo's soft friction creeps under a steady load: at 1, a 50 g
     # box held by two skins 4 mm deep (2.6 N of grip for 0.49 N of weight) slides down 1.4 mm/s.
     impratio: float = 1.0
+    # How each TacTip is moved: "servo", the MG400's five servoed joints (the arm's inertia and tracking lag
+    # included), or "cartesian", one carriage per arm on x/y/z slides and a yaw hinge, servoed equally stiffly
+    # in the arm's mounting frame: the same TCP motion (the controller still checks it against the MG400's
+    # reach and limits) with 8 instead of 10 arm dofs and no joint chain. A mocap-driven mount would drop the
+    # arm dofs altogether but cannot carry a gripped object: friction sees a mocap body as at rest
+    # (benchmarks/kinematic_drive.py).
+    arm_drive: str = "servo"
     objects: tuple = ()
     fixed_objects: bool = False  # objects welded to the world (tests: pressing into a fixed box)
 
@@ -99,13 +109,18 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
                 material="table", contype=0, conaffinity=0)
     wb.add_geom(name="table_surface", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[lx / 2, ly / 2, 0.01],
                 pos=[0, 0, h], contype=0, conaffinity=0, group=3, material="table")
+    if cfg.arm_drive not in ARM_DRIVES:
+        raise ValueError(f"unknown arm_drive {cfg.arm_drive!r}; choose from {', '.join(ARM_DRIVES)}")
     for arm in ARMS:
         pos, yaw = arm_base_pose(arm, cfg.base_spacing_m)
-        frame = wb.add_frame(pos=pos, quat=[np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
-        mg400 = mujoco.MjSpec.from_file(str(ASSETS / "mg400.xml"))
-        for j in mg400.joints:
-            j.armature = cfg.arm_armature_kgm2  # the servos' dampratio="1" is resolved against it at compile
-        spec.attach(mg400, frame=frame, prefix=f"{arm}/")
+        quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        if cfg.arm_drive == "cartesian":
+            _add_carriage(spec, arm, pos, quat, cfg)
+        else:
+            mg400 = mujoco.MjSpec.from_file(str(ASSETS / "mg400.xml"))
+            for j in mg400.joints:
+                j.armature = cfg.arm_armature_kgm2  # the servos' dampratio="1" is resolved against it at compile
+            spec.attach(mg400, frame=wb.add_frame(pos=pos, quat=quat), prefix=f"{arm}/")
         spec.attach(_tactip_spec(cfg), site=spec.site(f"{arm}/flange"), prefix=f"{arm}/")
     gtype = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
              "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE}
@@ -117,6 +132,25 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
                       rgba=list(obj.rgba), contype=0, conaffinity=0)
     _add_pairs(spec, cfg)
     return spec
+
+
+def _add_carriage(spec: mujoco.MjSpec, arm: str, pos, quat, cfg: SceneConfig):
+    """The "cartesian" drive: a carriage in the arm's mounting frame whose joints are the flange pose (x, y, z,
+    yaw) that mg400.tcp_to_flange gives, on one body (no chain to traverse), with gravity compensated as the
+    real arm's controller does. The slides' kp 1e4 N/m on 1 kg + 1 kg armature (+ the TacTip's 0.2 kg): 67
+    rad/s, 0.1 mm of give under a 1 N contact. 3e4 N/m, nearer the wrist's 122 rad/s, threw bi_lift's
+    squeezed 50 g object at 10 Newton iterations under random commands (tests/test_models.py); 1e5 at once."""
+    body = spec.worldbody.add_body(name=f"{arm}/carriage", pos=pos, quat=quat, gravcomp=1.0)
+    body.add_geom(name=f"{arm}/flange_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, 0.008, 0],
+                  pos=[0, 0, 0.008], mass=1.0, contype=0, conaffinity=0, group=2, rgba=[0.25, 0.25, 0.28, 1])
+    body.add_site(name=f"{arm}/flange", size=[0.005, 0, 0])
+    slide, hinge = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
+    for name, jtype, axis, kp, armature in (("x", slide, [1, 0, 0], 1e4, 1.0), ("y", slide, [0, 1, 0], 1e4, 1.0),
+                                            ("z", slide, [0, 0, 1], 1e4, 1.0),
+                                            ("yaw", hinge, [0, 0, 1], 3000.0, cfg.arm_armature_kgm2)):
+        body.add_joint(name=f"{arm}/{name}", type=jtype, axis=axis, armature=armature)
+        act = spec.add_actuator(name=f"{arm}/{name}", target=f"{arm}/{name}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=kp, dampratio=1.0)
 
 
 def _add_pairs(spec: mujoco.MjSpec, cfg: SceneConfig):
