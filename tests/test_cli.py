@@ -53,6 +53,15 @@ def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path
     assert not (tmp_path / "run").exists()  # nothing written
 
 
+def test_train_rejects_an_unknown_arm_drive_before_writing(capsys, tmp_path):
+    """A real task: the scene builder's ValueError (raised before anything compiles) is one line, exit 2."""
+    code, err = _run_in_process(train.main, ["--task", "bi_lift", "--logdir", str(tmp_path / "run"),
+                                             "--set", "arm_drive=mocap"], capsys)
+    assert code == 2 and "unknown arm_drive 'mocap'" in err
+    _assert_one_line(err)
+    assert not (tmp_path / "run").exists()
+
+
 def test_train_refuses_a_logdir_with_checkpoints_and_leaves_it_as_it_was(tmp_path, capsys):
     run = tmp_path / "run"
     ckpt = run / "checkpoints" / "000000001000"
