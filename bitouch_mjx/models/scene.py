@@ -59,9 +59,9 @@ class SceneConfig:
     # box held by two skins 4 mm deep (2.6 N of grip for 0.49 N of weight) slides down 1.4 mm/s.
     impratio: float = 1.0
     # How each TacTip is moved: "servo", the MG400's five servoed joints (the arm's inertia and tracking lag
-    # included), or "cartesian", one carriage per arm on x/y/z slides and a yaw hinge, servoed equally stiffly
-    # in the arm's mounting frame: the same TCP motion (the controller still checks it against the MG400's
-    # reach and limits) with 8 instead of 10 arm dofs and no joint chain. A mocap-driven mount would drop the
+    # included), or "cartesian", one carriage per arm on servoed x/y/z slides and a yaw hinge in the arm's
+    # mounting frame: the same TCP motion (the controller still checks it against the MG400's reach and
+    # limits) with 8 instead of 10 arm dofs and no joint chain (2x faster training on the CPU). A mocap-driven mount would drop the
     # arm dofs altogether but cannot carry a gripped object: friction sees a mocap body as at rest
     # (benchmarks/kinematic_drive.py).
     arm_drive: str = "servo"
@@ -136,10 +136,10 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
 
 def _add_carriage(spec: mujoco.MjSpec, arm: str, pos, quat, cfg: SceneConfig):
     """The "cartesian" drive: a carriage in the arm's mounting frame whose joints are the flange pose (x, y, z,
-    yaw) that mg400.tcp_to_flange gives, on one body (no chain to traverse), with gravity compensated as the
-    real arm's controller does. The slides' kp 1e4 N/m on 1 kg + 1 kg armature (+ the TacTip's 0.2 kg): 67
+    yaw) that mg400.tcp_to_flange gives, on one body (no chain to traverse), its own weight compensated (it
+    would sag 1 mm on its slide). The slides' kp 1e4 N/m on 1 kg + 1 kg armature (+ the TacTip's 0.2 kg): 67
     rad/s, 0.1 mm of give under a 1 N contact. 3e4 N/m, nearer the wrist's 122 rad/s, threw bi_lift's
-    squeezed 50 g object at 10 Newton iterations under random commands (tests/test_models.py); 1e5 at once."""
+    squeezed 50 g object at 10 Newton iterations under random commands, 1e5 at once (docs/results.md)."""
     body = spec.worldbody.add_body(name=f"{arm}/carriage", pos=pos, quat=quat, gravcomp=1.0)
     body.add_geom(name=f"{arm}/flange_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, 0.008, 0],
                   pos=[0, 0, 0.008], mass=1.0, contype=0, conaffinity=0, group=2, rgba=[0.25, 0.25, 0.28, 1])
