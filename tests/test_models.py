@@ -315,14 +315,16 @@ def test_integrate_clamps_every_axis_to_the_box():
 # 3. 1000 CPU MuJoCo steps with random TCP commands for the other tasks
 
 
-# bi_reorient's servoed arms run in MJX above. The cartesian drive runs the two tasks that do not squeeze
-# their object: under random commands a squeezed light object is thrown (> 1 m/s, more than the skins'
-# stored energy can give it) in 10-25 % of rollouts with either drive at 10 Newton iterations (20 seeds each,
-# 10 ms control steps, lift: servo 5, cartesian 4; reorient: 3 and 2), so one seed's pass says nothing about
-# a drive. bi_lift's servo case here passes by its seed: with these 20 substeps 9 of 20 seeds exceed 0.5 m/s
-# (bi_push and bi_gather: 0 of 20). Kept as a regression check of that seed.
+# bi_reorient's servoed arms run in MJX above. The cartesian drive runs bi_push, which does not squeeze its
+# object (bi_gather's cartesian rollout at this seed stays finite and slow but presses only 0.1995 mm, short
+# of the contact bound below, so it would test the seed, not the drive). Under random commands a squeezed
+# light object is thrown (> 1 m/s, more than the skins' stored energy can give it) in 10-25 % of rollouts
+# with either drive at 10 Newton iterations (20 seeds each, 10 ms control steps, lift: servo 5, cartesian 4;
+# reorient: 3 and 2), so one seed's pass says nothing about a drive. bi_lift's servo case here passes by its
+# seed: with these 20 substeps 9 of 20 seeds exceed 0.5 m/s (bi_push and bi_gather: 0 of 20). Kept as a
+# regression check of that seed.
 @pytest.mark.parametrize("name,drive", [(n, "servo") for n in LAYOUT_NAMES if n != "bi_reorient"]
-                         + [("bi_push", "cartesian"), ("bi_gather", "cartesian")])
+                         + [("bi_push", "cartesian")])
 def test_cpu_1000_steps_random_commands_no_nan(name, drive):
     layout, cfg = task_scene(name)
     cfg = dataclasses.replace(cfg, arm_drive=drive)
@@ -353,7 +355,7 @@ def test_cpu_1000_steps_random_commands_no_nan(name, drive):
     assert data.time == pytest.approx(N_CTRL * N_SUB * cfg.timestep_s)
     # TCPs move at 5-10 mm/s: objects at 0.5 m/s or 20 rad/s mean the contact solve pumps energy in.
     assert max_v < 0.5 and max_w < 20.0
-    assert min_core_x < -0.0001  # the skins touched the objects at some point (0.05 N)
+    assert min_core_x < -0.0002  # the skins touched the objects at some point
 
 
 # --------------------------------------------------------------------------------------------------
