@@ -18,8 +18,10 @@ this large even for equivalent models) and how many worlds went non-finite. Vari
   no_contact contacts disabled
   no_constr  all constraints disabled (contacts and limits)
   rigid_arms the arms' joints and servos removed, static bodies fused: the TacTips' cores keep their skin
-             joints, the object its free joint (22 -> 12 dofs). An upper bound on what driving the TacTips
-             kinematically (mocap bodies instead of servoed arms) would save; the arms do not move here.
+             joints, the object its free joint (22 -> 12 dofs). An upper bound on what any lighter drive
+             of the TacTips could save; the arms do not move here. (Mocap mounts, which would reach it,
+             cannot carry a gripped object: benchmarks/kinematic_drive.py. The drive that can is the
+             scene's arm_drive="cartesian", measured with `bench --set arm_drive=cartesian`.)
 """
 from __future__ import annotations
 
