@@ -2,7 +2,7 @@
 
 Two spring-skin cores (500 N/m, as the TacTip model) squeeze a 50 g box 4 mm each, then their mounts rise at
 5 mm/s (bi_lift's speed) for 2.5 s, either as mocap bodies moved every 10 ms step or as bodies on a servoed
-slide joint (kp 3e4 N/m, as models/scene.py's "cartesian" drive). MuJoCo's friction acts on relative
+slide joint (kp 1e4 N/m, as models/scene.py's "cartesian" drive). MuJoCo's friction acts on relative
 velocity, and a mocap body has none, so under mocap the skins slide up along a box that stays where it was.
 Prints the mounts' and the box's rise. CPU, a second.
     python benchmarks/kinematic_drive.py
@@ -28,8 +28,8 @@ def _tip(name: str, y: float, mocap: bool) -> str:
 
 
 def model(mocap: bool) -> mujoco.MjModel:
-    servos = "" if mocap else """<actuator><position joint="a_z" kp="3e4" dampratio="1"/>
-        <position joint="b_z" kp="3e4" dampratio="1"/></actuator>"""
+    servos = "" if mocap else """<actuator><position joint="a_z" kp="1e4" dampratio="1"/>
+        <position joint="b_z" kp="1e4" dampratio="1"/></actuator>"""
     return mujoco.MjModel.from_xml_string(f"""<mujoco>
       <option timestep="0.01" integrator="implicitfast" cone="pyramidal" impratio="10"/>
       <worldbody>{_tip("a", -0.046, mocap)}{_tip("b", 0.046, mocap)}
