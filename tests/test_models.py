@@ -525,25 +525,31 @@ def test_core_pressed_2mm_pushes_back_k_times_depth(k, c, expected_n, drive):
     assert force == pytest.approx(k * -core_x, rel=0.02)  # the force is the spring's
 
 
+def servo_step_response(model, actuator: str, step: float, n_steps: int):
+    """(response, t90 in s): one servo's set-point raised by `step` from where every servo holds its joint;
+    response = the joint's travel per step, one value per physics step."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    act = model.actuator(actuator).id
+    qadr = model.jnt_qposadr[model.actuator_trnid[act, 0]]
+    data.ctrl[:] = data.qpos[model.jnt_qposadr[model.actuator_trnid[:, 0]]]
+    start = data.qpos[qadr]
+    data.ctrl[act] += step
+    response = []
+    for _ in range(n_steps):
+        mujoco.mj_step(model, data)
+        response.append((data.qpos[qadr] - start) / step)
+    response = np.array(response)
+    return response, (np.argmax(response >= 0.9) + 1) * model.opt.timestep
+
+
 @pytest.mark.parametrize("armature", [0.2, 0.6])
 def test_wrist_servo_step_response_is_critically_damped_at_sqrt_kp_over_inertia(armature):
     """A 0.01 rad set-point step on the wrist (a vertical axis: no gravity load). kp = 3000 N m/rad on the
     armature (the links beyond add ~1e-4 kg m²) gives w = sqrt(kp / I): 122 rad/s at 0.2, 71 at 0.6;
     critically damped, 90 % of the step is reached at w t = 3.89 (1 - (1 + w t) exp(-w t) = 0.9)."""
     model = scene.build_model(scene.SceneConfig(arm_armature_kgm2=armature, timestep_s=0.001))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    act = model.actuator("arm1/j4").id
-    qadr = model.jnt_qposadr[model.actuator_trnid[act, 0]]
-    data.ctrl[:] = data.qpos[model.jnt_qposadr[model.actuator_trnid[:, 0]]]
-    start = data.qpos[qadr]
-    data.ctrl[act] += 0.01
-    response = []
-    for _ in range(400):
-        mujoco.mj_step(model, data)
-        response.append((data.qpos[qadr] - start) / 0.01)
-    response = np.array(response)
-    t90 = (np.argmax(response >= 0.9) + 1) * 0.001
+    response, t90 = servo_step_response(model, "arm1/j4", 0.01, 400)
     assert t90 == pytest.approx(3.89 / np.sqrt(3000.0 / armature), rel=0.08)
     assert response.max() < 1.01  # no overshoot to speak of: critically damped
     assert response[-1] == pytest.approx(1.0, abs=1e-3)
@@ -554,17 +560,7 @@ def test_carriage_servo_step_response_is_critically_damped():
     the moving mass (carriage 1 kg + the TacTip's 0.2 kg + 1 kg armature = 2.2 kg) gives w = 67.4 rad/s;
     critically damped, 90 % of the step at w t = 3.89, i.e. after 58 ms."""
     model = scene.build_model(scene.SceneConfig(arm_drive="cartesian", timestep_s=0.001))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    act = model.actuator("arm1/x").id
-    qadr = model.jnt_qposadr[model.actuator_trnid[act, 0]]
-    data.ctrl[act] = 0.001
-    response = []
-    for _ in range(300):
-        mujoco.mj_step(model, data)
-        response.append(data.qpos[qadr] / 0.001)
-    response = np.array(response)
-    t90 = (np.argmax(response >= 0.9) + 1) * 0.001
+    response, t90 = servo_step_response(model, "arm1/x", 0.001, 300)
     assert t90 == pytest.approx(3.89 / np.sqrt(1e4 / 2.2), rel=0.08)
     assert response.max() < 1.01
     # The undamped core (50 g on 500 N/m) rings on the carriage by ±0.2 % of the step; its mean is the step.
