@@ -10,7 +10,9 @@ and PPO training steps/s. Prints JSON (and writes it with --json).
 Env steps/s: a jitted scan of --steps vmapped env steps with uniform random actions, timed after a first
 (compiling) run; steps/s = num_envs x steps / wall clock. "images off" sets the env key tactile_enabled to
 False (skipped where the task has no such key). Each row also gives the physics substeps per env step and
-how many worlds went unstable (non-finite state, zeroed by the env) during the last timed run. Training
+how many worlds went unstable (non-finite state or |qvel| > max_qvel, reset by the env) and how many had an
+object faster than 0.5 m/s (flung by the contact solve: the TCPs move at 5-10 mm/s) during the last timed
+run. Training
 steps/s: the driver with the chosen preset for --train-timesteps steps, measured as env steps / wall clock
 after the first epoch (compilation excluded) and overall. The first run's time (first_run_s) is a compile
 time only with a cold compilation cache (`JAX_COMPILATION_CACHE_DIR=` turns the cache off; README).
@@ -66,32 +68,36 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
     reset = jax.jit(jax.vmap(env.reset))
     vstep = jax.vmap(env.step)
     action_size = int(env.action_size)
+    obj_dofs = [int(d) for d in getattr(env, "_obj_dof", ())]
 
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (num_envs, action_size), minval=-1.0, maxval=1.0)
             s = vstep(s, a)
-            return s, s.metrics.get("unstable", jnp.zeros(num_envs))
+            speeds = [jnp.linalg.norm(s.pipeline_state.qvel[:, d:d + 3], axis=-1) for d in obj_dofs]
+            speed = jnp.max(jnp.stack(speeds), axis=0) if speeds else jnp.zeros(num_envs)
+            return s, (s.metrics.get("unstable", jnp.zeros(num_envs)), speed)
 
-        state, unstable = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state, jnp.sum(jnp.any(unstable > 0, axis=0))
+        state, (unstable, speed) = jax.lax.scan(body, state, jax.random.split(key, steps))
+        # The TCPs move at 5-10 mm/s: an object at 0.5 m/s was flung by the contact solve (docs/results.md).
+        return state, (jnp.sum(jnp.any(unstable > 0, axis=0)), jnp.sum(jnp.max(speed, axis=0) > 0.5))
 
     run = jax.jit(run, donate_argnums=0)
     t0 = time.time()
     state = reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
-    state, unstable = run(state, jax.random.PRNGKey(1))
+    state, (unstable, thrown) = run(state, jax.random.PRNGKey(1))
     jax.block_until_ready(state)
     compile_s = time.time() - t0
     times = []
     for i in range(repeats):
         t = time.time()
-        state, unstable = run(state, jax.random.PRNGKey(2 + i))
+        state, (unstable, thrown) = run(state, jax.random.PRNGKey(2 + i))
         jax.block_until_ready(state)
         times.append(time.time() - t)
     best = min(times)
     return dict(task=task, num_envs=num_envs, steps_per_env=steps, overrides=_plain(overrides),
                 substeps=getattr(env, "n_substeps", None),
-                unstable_worlds=int(unstable),
+                unstable_worlds=int(unstable), thrown_worlds=int(thrown),
                 env_steps_per_s=num_envs * steps / best, env_steps_per_s_mean=num_envs * steps * len(times) / sum(times),
                 first_run_s=compile_s, ok=True, finite=bool(jnp.all(jnp.isfinite(state.reward))))
 
@@ -195,7 +201,8 @@ def _progress(row: dict) -> None:
         print(f"{row.get('task')}: failed: {row.get('error')}", file=sys.stderr, flush=True)
     elif "images" in row:
         print(f"{row['task']} images {row['images']:>3} num_envs {row['num_envs']:>6}: "
-              f"{row['env_steps_per_s']:>12,.0f} env steps/s", file=sys.stderr, flush=True)
+              f"{row['env_steps_per_s']:>12,.0f} env steps/s ({row['unstable_worlds']} unstable, "
+              f"{row['thrown_worlds']} with an object > 0.5 m/s)", file=sys.stderr, flush=True)
     else:
         print(f"{row['task']} training ({row['preset']}, {row['num_envs']} envs): "
               f"{row['env_steps_per_s_after_first_epoch'] or 0:,.0f} env steps/s after compile, "

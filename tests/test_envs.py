@@ -63,6 +63,32 @@ def test_random_rollout_shapes_and_episode_end(task):
     assert np.asarray(state.metrics["unstable"]).sum() == 0
 
 
+def test_bi_lift_random_commands_do_not_throw_the_squeezed_object():
+    # The TCPs move at 5 mm/s; an object at 0.5 m/s was flung by an unconverged contact solve. With the
+    # Newton solve capped at 10 iterations (bi_lift's impratio 10), 19 of 256 worlds did so within 60 random
+    # steps, so about 5 of these 64 would (docs/results.md, twelfth session); none may at the task's cap.
+    env = envs.make("bi_lift", tactile_enabled=False)
+    n, steps = 64, 60
+    dof = int(env._obj_dof[0])
+
+    @jax.jit
+    def max_object_speed(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, n))
+
+        def body(carry, k):
+            state, vmax = carry
+            state = jax.vmap(env.step)(state, jax.random.uniform(k, (n, env.action_size), minval=-1, maxval=1))
+            v = jnp.linalg.norm(state.pipeline_state.qvel[:, dof:dof + 3], axis=-1)
+            return (state, jnp.maximum(vmax, v)), state.metrics["unstable"]
+
+        (state, vmax), unstable = jax.lax.scan(body, (state, jnp.zeros(n)), jax.random.split(key, steps))
+        return vmax, unstable.sum()
+
+    vmax, unstable = max_object_speed(jax.random.PRNGKey(1))
+    assert int(unstable) == 0
+    assert float(vmax.max()) < 0.5, np.sort(np.asarray(vmax))[-5:]
+
+
 @pytest.mark.parametrize("task", envs.TASKS)
 def test_holding_still_does_not_end_the_episode(task):
     # Zero actions hold the start pose: no task may terminate (drift, a dropped object) from that alone.

@@ -321,8 +321,10 @@ def test_integrate_clamps_every_axis_to_the_box():
 # light object is thrown (> 1 m/s, more than the skins' stored energy can give it) in 10-25 % of rollouts
 # with either drive at 10 Newton iterations (20 seeds each, 10 ms control steps, lift: servo 5, cartesian 4;
 # reorient: 3 and 2), so one seed's pass says nothing about a drive. bi_lift's servo case here passes by its
-# seed: with these 20 substeps 9 of 20 seeds exceed 0.5 m/s (bi_push and bi_gather: 0 of 20). Kept as a
-# regression check of that seed.
+# seed: with these 20 substeps 9 of 20 seeds exceed 0.5 m/s (bi_push and bi_gather: 0 of 20), at its Newton
+# cap of 20 as at 10. In C MuJoCo the line-search cap (6) decides it: at 10 line-search iterations 2 of 20
+# seeds exceed 0.5 m/s, at 50 none. MJX's env, which trains, needs the Newton cap instead: test_envs.py.
+# Kept as a regression check of that seed.
 @pytest.mark.parametrize("name,drive", [(n, "servo") for n in LAYOUT_NAMES if n != "bi_reorient"]
                          + [("bi_push", "cartesian")])
 def test_cpu_1000_steps_random_commands_no_nan(name, drive):

@@ -47,6 +47,7 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         tip_friction=lay.scene.tip_friction,
         table_friction=lay.scene.table_friction,
         solver_iterations=lay.scene.iterations,
+        solver_ls_iterations=lay.scene.ls_iterations,  # both caps: models/scene.py
         impratio=lay.scene.impratio,  # friction-to-normal impedance (models/scene.py: why not always 1)
         # Control: action 1 = these speeds.
         max_speed_mps=lay.control.max_speed_mps,
@@ -88,7 +89,8 @@ class BiTouchEnv(Env):
             skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
             arm_armature_kgm2=config.arm_armature_kgm2, arm_drive=config.arm_drive,
             tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
-            iterations=config.solver_iterations, impratio=config.impratio, objects=tuple(self.scene_objects()))
+            iterations=config.solver_iterations, ls_iterations=config.solver_ls_iterations,
+            impratio=config.impratio, objects=tuple(self.scene_objects()))
         shift = np.array([0.0, 0.0, dz, 0.0])
         control_cfg = dataclasses.replace(
             lay.control, ctrl_dt_s=config.ctrl_dt, max_speed_mps=config.max_speed_mps,

@@ -91,8 +91,12 @@ def bi_lift() -> Layout:
     rest1 = (0.0, -0.08, z, 90 * DEG)
     return Layout(
         # The object hangs from friction alone for 36 s: at impratio 1 it creeps 1.4 mm/s down the skins and
-        # falls out of the grip after 60-70 mm whatever the squeeze; at 10 it creeps 0.1 mm/s.
-        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01, impratio=10.0),
+        # falls out of the grip after 60-70 mm whatever the squeeze; at 10 it creeps 0.1 mm/s. At impratio 10
+        # MJX's Newton solve of the squeeze needs more than 10 iterations now and then: capped at 10, random
+        # commands threw the object faster than 0.5 m/s in 19 of 256 worlds within 60 steps; at 20 in none,
+        # for 2 % of the CPU env rate (docs/results.md, twelfth session).
+        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01, impratio=10.0,
+                    iterations=20),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x",),
                       constant_velocity_mps=(0.0, 0.0, 0.005), workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))

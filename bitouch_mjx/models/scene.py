@@ -50,11 +50,12 @@ class SceneConfig:
     table_friction: float = 0.065  # object-table
     object_friction: float = 0.3  # object-object
     timestep_s: float = 0.005
-    # Newton iterations (a cap: MJX stops early once converged). 4 left the solver unconverged when a
-    # light object is squeezed between the skins and objects were launched at metres per second; 10 is
-    # the smallest cap that kept every task's random-command rollout stable (tests/test_models.py).
+    # Newton iterations (a cap: MJX stops early once converged, but a batch of worlds runs until its
+    # slowest has). 4 left the solver unconverged when a light object is squeezed between the skins and
+    # objects were launched at metres per second; 10 keep bi_push, bi_reorient and bi_gather stable under
+    # random commands, bi_lift's stiffer friction (impratio 10) takes 20 (layouts.py).
     iterations: int = 10
-    ls_iterations: int = 6
+    ls_iterations: int = 6  # line-search iterations per Newton iteration, also a cap
     # Friction-to-normal impedance ratio. MuJoCo's soft friction creeps under a steady load: at 1, a 50 g
     # box held by two skins 4 mm deep (2.6 N of grip for 0.49 N of weight) slides down 1.4 mm/s.
     impratio: float = 1.0
