@@ -53,6 +53,12 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         max_yaw_rate_dps=float(np.rad2deg(lay.control.max_yaw_rate_radps)),
         # A world whose speeds exceed this (m/s or rad/s) or turn non-finite is reset and counted.
         max_qvel=50.0,
+        # Physics implementation: "jax" (MJX) or "warp" (MuJoCo Warp through MJX; needs warp-lang). Warp
+        # keeps one contact buffer for all worlds: warp_naconmax must cover num_envs x contacts per world
+        # (bi_reorient peaks at 6 under random commands), warp_njmax is constraint rows per world.
+        impl="jax",
+        warp_naconmax=0,
+        warp_njmax=64,
     ))
 
 
@@ -97,7 +103,12 @@ class BiTouchEnv(Env):
             workspace_high=tuple(map(tuple, np.asarray(lay.control.workspace_high) + shift)))
         self.scene_config = scene_cfg
         self.mj_model = scene.build_model(scene_cfg)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        if config.impl not in ("jax", "warp"):
+            raise ValueError(f"unknown impl {config.impl!r}; choose from jax, warp")
+        if config.impl == "warp" and config.warp_naconmax <= 0:
+            raise ValueError("impl=warp needs warp_naconmax > 0 (contacts across all worlds, e.g. 8 x num_envs)")
+        self._warp = config.impl == "warp"
+        self.mjx_model = mjx.put_model(self.mj_model, impl=config.impl)
         self.controller = TcpController(self.mj_model, config.base_spacing_m, control_cfg, config.arm_drive)
         self.rest_tcp = np.asarray(lay.rest_tcp, np.float32) + shift.astype(np.float32)
         self.rest_tcp_task = self.rest_tcp - np.array([*self._origin, 0.0], np.float32)
@@ -145,7 +156,8 @@ class BiTouchEnv(Env):
         obj = self.sample_objects(k_obj)
         poses, target, task_info = self.reset_task(k_task, obj)
         model = self._model(obj)
-        data = mjx.make_data(self.mj_model)
+        data = (mjx.make_data(self.mj_model, impl="warp", naconmax=self.config.warp_naconmax,
+                              njmax=self.config.warp_njmax) if self._warp else mjx.make_data(self.mj_model))
         # A task's start pose must lie in the workspace box (every point of which the tests check is
         # reachable); clipping here keeps a sampled start from ever asking IK for an unreachable pose.
         target = jnp.clip(self.world_frame(target), self.controller.low, self.controller.high)
@@ -180,8 +192,10 @@ class BiTouchEnv(Env):
                      & (jnp.max(jnp.abs(data.qvel)) < self.config.max_qvel))
         # An unstable world never reaches the learner as NaN: sanitise, end the episode and count it; the
         # auto-reset wrapper then starts a fresh episode from the (finite) reset state.
-        data = jax.tree.map(lambda x: jnp.where(unstable, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), x)
-                            if jnp.issubdtype(x.dtype, jnp.floating) else x, data)
+        clean = jax.tree.map(lambda x: jnp.where(unstable, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), x)
+                             if jnp.issubdtype(x.dtype, jnp.floating) else x, data)
+        # Warp's contact buffer is shared by all worlds (not vmapped): Data.where leaves it as it is.
+        data = data.where(unstable, clean) if self._warp else clean
         tcp = self.measured_tcp(data)
         reward, done, metrics, info = self.task_step(data, info, tcp)
         metrics["unstable"] = unstable.astype(jnp.float32)
@@ -224,7 +238,8 @@ class BiTouchEnv(Env):
         return m.replace(
             geom_size=m.geom_size.at[g].set(obj.size),
             geom_rbound=m.geom_rbound.at[g].set(jnp.linalg.norm(obj.size, axis=-1)),
-            geom_aabb=m.geom_aabb.at[g, 3:].set(obj.size),
+            # (ngeom, 6) centre and half-sizes under jax, (ngeom, 2, 3) under warp.
+            geom_aabb=m.geom_aabb.at[g, 1].set(obj.size) if self._warp else m.geom_aabb.at[g, 3:].set(obj.size),
             body_mass=m.body_mass.at[b].set(obj.mass),
             body_inertia=m.body_inertia.at[b].set(inertia))
 
