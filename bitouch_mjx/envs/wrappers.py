@@ -27,6 +27,15 @@ class FinalMetricsEpisodeWrapper(brax_training.EpisodeWrapper):
         return nstate
 
 
+def merge_worlds(done: jax.Array, new, old):
+    """Batched mjx.Data: world i from `new` where done[i], else from `old`, with mjx's own Data.where
+    vmapped over the worlds. For the JAX impl this is a leaf-wise jnp.where. Warp's Data registers with
+    vmap so that its buffers shared by all worlds (contacts, nacon: no world axis) pass through unbatched,
+    and Data.where keeps them from `old` (a leaf-wise tree_map would broadcast them to a world axis, which
+    MuJoCo Warp refuses); they are rebuilt by the next step's collision pass."""
+    return jax.vmap(lambda d, n, o: o.where(d, n))(done, new, old)
+
+
 class ResamplingAutoResetWrapper(Wrapper):
     """Starts a finished env on a freshly sampled episode (brax's AutoResetWrapper replays the env's first
     reset forever, so every episode of an env would have the same object, goal and start).
@@ -75,8 +84,7 @@ class ResamplingAutoResetWrapper(Wrapper):
             for k, v in fresh.info.items():
                 if k not in self._KEEP and k in info:
                     info[k] = jax.tree_util.tree_map(where_done, v, info[k])
-            return state.replace(pipeline_state=jax.tree_util.tree_map(where_done, fresh.pipeline_state,
-                                                                       state.pipeline_state),
+            return state.replace(pipeline_state=merge_worlds(done, fresh.pipeline_state, state.pipeline_state),
                                  obs=jax.tree_util.tree_map(where_done, fresh.obs, state.obs), info=info)
 
         state = jax.lax.cond(jnp.any(done), with_fresh, lambda s: s, state)
