@@ -56,11 +56,10 @@ def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path
 @pytest.mark.parametrize("setting,message", [
     ("arm_drive=mocap", "unknown arm_drive 'mocap'"),
     ("impl=mjc", "unknown impl 'mjc'"),
-    ("impl=warp", "impl=warp is not supported for training"),
+    ("impl=warp", "impl=warp needs warp_naconmax > 0"),
 ])
 def test_train_rejects_an_unknown_drive_or_physics_impl_before_writing(setting, message, capsys, tmp_path):
-    """A real task: the env's ValueError (raised before anything compiles) or the driver's refusal of an
-    env it cannot train is one line, exit 2."""
+    """A real task: the env's ValueError (raised before anything compiles) is one line, exit 2."""
     code, err = _run_in_process(train.main, ["--task", "bi_lift", "--logdir", str(tmp_path / "run"),
                                              "--set", setting], capsys)
     assert code == 2 and message in err

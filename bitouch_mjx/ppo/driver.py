@@ -397,11 +397,6 @@ def prepare_run(task: str, ppo_cfg: ml_collections.ConfigDict | None = None,
         env_config = env_cfg.to_dict() if hasattr(env_cfg, "to_dict") else dict(env_cfg or {})
         return ppo_cfg, {}, env_config, restored
     overrides, env_config = build_env_config(task, ppo_cfg, env_overrides)
-    if env_config.get("impl") == "warp":
-        # The auto-reset wrapper merges fresh and old worlds leaf by leaf, which Warp's contact buffer (one
-        # for all worlds) does not allow; the bare env runs (bench, benchmarks/warp_probe.py).
-        raise ConfigError("impl=warp is not supported for training (only jax); bench and "
-                          "benchmarks/warp_probe.py run it")
     return ppo_cfg, overrides, env_config, restored
 
 
