@@ -20,6 +20,7 @@ from typing import Any, Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from mujoco import mjx
 
 _TACTILE_KEYS = ("tactile", "pixels/tactile")
 
@@ -47,6 +48,16 @@ def _mean_std(values: np.ndarray) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))}
 
 
+def _world(state, i: int):
+    """World i of a batched State. An mjx.Data pipeline_state is indexed by its own __getitem__, which leaves
+    MuJoCo Warp's buffers shared by all worlds (contacts, nacon: no world axis) whole; for the JAX impl it is
+    x[i] on every leaf, as for the rest of the State."""
+    ps = state.pipeline_state
+    out = jax.tree_util.tree_map(lambda x: x[i], state.replace(pipeline_state=None))
+    return out.replace(pipeline_state=ps[i] if isinstance(ps, mjx.Data) else jax.tree_util.tree_map(
+        lambda x: x[i], ps))
+
+
 def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric_names: Sequence[str],
              record: bool):
     """Pure: N = len(keys) deterministic episodes; returns final metrics, rewards, lengths, env-0 states."""
@@ -57,7 +68,7 @@ def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric
         state = jax.vmap(env.reset)(keys)
     step = jax.vmap(env.step)
     names = tuple(m for m in metric_names if m in state.metrics)
-    first = jax.tree_util.tree_map(lambda x: x[0], state) if record else None
+    first = _world(state, 0) if record else None
 
     def body(carry, t):
         state, active, finals, reward_sum, length, key = carry
@@ -70,7 +81,7 @@ def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric
         reward_sum = reward_sum + jnp.where(active, nstate.reward, 0.0)
         length = length + active.astype(jnp.int32)
         active = jnp.logical_and(active, jnp.logical_not(ends))
-        out = jax.tree_util.tree_map(lambda x: x[0], nstate) if record else None
+        out = _world(nstate, 0) if record else None
         return (nstate, active, finals, reward_sum, length, key), out
 
     finals0 = {m: jnp.asarray(state.metrics[m], jnp.float32) for m in names}
