@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers import training as brax_training
+from mujoco import mjx
 
 
 class FinalMetricsEpisodeWrapper(brax_training.EpisodeWrapper):
@@ -32,8 +33,14 @@ def merge_worlds(done: jax.Array, new, old):
     vmapped over the worlds. For the JAX impl this is a leaf-wise jnp.where. Warp's Data registers with
     vmap so that its buffers shared by all worlds (contacts, nacon: no world axis) pass through unbatched,
     and Data.where keeps them from `old` (a leaf-wise tree_map would broadcast them to a world axis, which
-    MuJoCo Warp refuses); they are rebuilt by the next step's collision pass."""
-    return jax.vmap(lambda d, n, o: o.where(d, n))(done, new, old)
+    MuJoCo Warp refuses); they are rebuilt by the next step's collision pass. Any other pytree (an env
+    without mjx Data): leaf-wise."""
+    def merge(d, n, o):
+        if isinstance(o, mjx.Data):
+            return o.where(d, n)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(d, a, b), n, o)
+
+    return jax.vmap(merge)(done, new, old)
 
 
 class ResamplingAutoResetWrapper(Wrapper):
