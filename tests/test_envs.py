@@ -454,3 +454,47 @@ def test_the_cpu_copy_of_a_reset_state_has_the_episodes_object_and_no_mujoco_war
     # positions as the MJX state has them (m), and no warning (a reset state's mass matrix is zero in MJX)
     assert data.xpos[b] == pytest.approx(np.asarray(state.pipeline_state.xpos[b]), abs=1e-5)
     assert all(w.number == 0 for w in data.warning)
+
+
+_BOX_ON_PLANE = """<mujoco><worldbody><geom type="plane" size="1 1 .1"/>
+  <body pos="0 0 .1"><freejoint/><geom type="box" size=".05 .05 .05"/></body></worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("impl", ["jax", "warp"])
+def test_auto_reset_merge_takes_done_worlds_from_the_fresh_batch(impl):
+    """The wrapper's merge_worlds (mjx's Data.where vmapped over worlds): for the JAX impl the leaf-wise
+    where the wrapper always did; for Warp the same on every world's fields, and the contact buffer shared
+    by all worlds (no world axis) is kept from the old batch instead of being broadcast."""
+    import mujoco
+    from mujoco import mjx
+
+    from bitouch_mjx.envs.wrappers import merge_worlds
+
+    if impl == "warp":
+        pytest.importorskip("warp")
+    m = mujoco.MjModel.from_xml_string(_BOX_ON_PLANE)
+    mx = mjx.put_model(m, impl=impl)
+    kw = dict(impl="warp", naconmax=16) if impl == "warp" else {}
+
+    def world(z):
+        d = mjx.make_data(m, **kw)
+        return mjx.forward(mx, d.replace(qpos=d.qpos.at[2].set(z)))
+
+    old = jax.jit(jax.vmap(world))(jnp.array([0.04, 0.3, 0.04, 0.3]))  # worlds 0, 2 in contact
+    new = jax.jit(jax.vmap(world))(jnp.array([0.5, 0.6, 0.7, 0.8]))
+    done = jnp.array([True, False, False, True])
+    merged = jax.jit(merge_worlds)(done, new, old)
+    for name in ("qpos", "xpos", "qacc"):
+        want = np.where(np.asarray(done).reshape((4,) + (1,) * (getattr(old, name).ndim - 1)),
+                        np.asarray(getattr(new, name)), np.asarray(getattr(old, name)))
+        np.testing.assert_array_equal(np.asarray(getattr(merged, name)), want)
+    if impl == "jax":
+        leafwise = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b), new, old)
+        for a, b in zip(jax.tree_util.tree_leaves(merged), jax.tree_util.tree_leaves(leafwise)):
+            assert a.shape == b.shape and a.dtype == b.dtype
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    else:
+        assert merged._impl.contact__pos.shape == old._impl.contact__pos.shape == (16, 3)
+        np.testing.assert_array_equal(np.asarray(merged._impl.contact__pos), np.asarray(old._impl.contact__pos))
+        np.testing.assert_array_equal(np.asarray(merged._impl.nacon), np.asarray(old._impl.nacon))
