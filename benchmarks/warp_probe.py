@@ -67,43 +67,13 @@ def nacon_report(env, state):
     return dict(nacon=int(d.nacon.max()), naconmax=int(d.naconmax), overflow=bool(int(d.nacon.max()) > int(d.naconmax)))
 
 
-def bench(env, num_envs, steps, repeats):
-    import jax
-    import jax.numpy as jnp
+def bench(env, task, num_envs, steps, repeats, overrides):
+    """bitouch_mjx.bench's row for this env, with Warp's contact count and physics steps/s."""
+    from bitouch_mjx import bench as bench_lib
 
-    reset = jax.jit(jax.vmap(env.reset))
-    vstep = jax.vmap(env.step)
-    na = int(env.action_size)
-
-    def run(state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (num_envs, na), minval=-1.0, maxval=1.0)
-            s = vstep(s, a)
-            return s, s.metrics["unstable"]
-
-        state, unstable = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state, jnp.sum(jnp.any(unstable > 0, axis=0))
-
-    run = jax.jit(run, donate_argnums=0)
-    t0 = time.time()
-    state = reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
-    jax.block_until_ready(state)
-    reset_s = time.time() - t0
-    t0 = time.time()
-    state, unstable = run(state, jax.random.PRNGKey(1))
-    jax.block_until_ready(state)
-    first_s = time.time() - t0
-    times = []
-    for i in range(repeats):
-        t = time.time()
-        state, unstable = run(state, jax.random.PRNGKey(2 + i))
-        jax.block_until_ready(state)
-        times.append(time.time() - t)
-    best = min(times)
-    return dict(num_envs=num_envs, steps=steps, substeps=env.n_substeps, reset_first_s=reset_s,
-                first_run_s=first_s, timed_s=times, env_steps_per_s=num_envs * steps / best,
-                physics_steps_per_s=num_envs * steps * env.n_substeps / best, unstable_worlds=int(unstable),
-                finite=bool(jnp.all(jnp.isfinite(state.pipeline_state.qpos))), **nacon_report(env, state))
+    row = bench_lib.bench_env(task, num_envs, steps, repeats, overrides, env=env,
+                              extra=lambda state: nacon_report(env, state))
+    return dict(row, physics_steps_per_s=row["env_steps_per_s"] * row["substeps"])
 
 
 def compare(envs, n, k_steps):
@@ -238,7 +208,8 @@ def main(argv=None) -> int:
         env = make_env(args.task, impl, args.num_envs, args, overrides)
         build_s = time.time() - t
         try:
-            row = dict(impl=impl, env_build_s=build_s, **bench(env, args.num_envs, args.steps, args.repeats))
+            row = dict(impl=impl, env_build_s=build_s,
+                       **bench(env, args.task, args.num_envs, args.steps, args.repeats, overrides))
         except Exception as e:  # noqa: BLE001 - report and go on
             row = dict(impl=impl, ok=False, error=f"{type(e).__name__}: {e}".splitlines()[0])
         out["bench"].append(row)

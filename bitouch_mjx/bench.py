@@ -25,6 +25,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
+from typing import Any, Callable
 
 from bitouch_mjx.ppo import cli
 
@@ -58,13 +59,15 @@ def build_parser() -> cli.OneLineParser:
     return p
 
 
-def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dict) -> dict:
+def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dict, env=None,
+              extra: Callable[[Any], dict] | None = None) -> dict:
+    """One row: `env` (default: made from `overrides`); `extra(final batched state)` adds fields."""
     import jax
     import jax.numpy as jnp
 
     from bitouch_mjx.ppo import registry
 
-    env = registry.make(task, **overrides)
+    env = env if env is not None else registry.make(task, **overrides)
     reset = jax.jit(jax.vmap(env.reset))
     vstep = jax.vmap(env.step)
     action_size = int(env.action_size)
@@ -95,7 +98,8 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
         jax.block_until_ready(state)
         times.append(time.time() - t)
     best = min(times)
-    return dict(task=task, num_envs=num_envs, steps_per_env=steps, overrides=_plain(overrides),
+    return dict(**(extra(state) if extra is not None else {}),
+                task=task, num_envs=num_envs, steps_per_env=steps, overrides=_plain(overrides),
                 substeps=getattr(env, "n_substeps", None),
                 unstable_worlds=int(unstable), thrown_worlds=int(thrown),
                 env_steps_per_s=num_envs * steps / best, env_steps_per_s_mean=num_envs * steps * len(times) / sum(times),
