@@ -91,8 +91,8 @@ def compare(envs, n, k_steps):
     sw = jax.jit(jax.vmap(ew.reset))(keys)
     out = dict(worlds=n, object_size_m=np.asarray(sj.info["object"].size).round(4).tolist())
     fields = ("qpos", "xpos", "xmat", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat")
-    out["reset_max_abs_diff"] = {f: float(jnp.max(jnp.abs(getattr(sj.pipeline_state, f) - getattr(sw.pipeline_state, f))))
-                                 for f in fields}
+    out["reset_max_abs_diff"] = {
+        f: float(jnp.max(jnp.abs(getattr(sj.pipeline_state, f) - getattr(sw.pipeline_state, f)))) for f in fields}
     obj_q = np.asarray(ej._obj_qpos)[:, None] + np.arange(7)
     core = np.asarray(ej._core_qpos).reshape(-1)
     arm = np.setdiff1d(np.arange(ej.mj_model.nq), np.concatenate([obj_q.reshape(-1), core]))
@@ -165,13 +165,14 @@ def compare(envs, n, k_steps):
             dx.append(1e3 * (d.qpos[obj_q[:, 0]] - x0))
         return np.concatenate(dx).round(3).tolist()
 
+    def dx_mm(p, s):
+        return (1e3 * (p[..., 0] - s.pipeline_state.qpos[:, obj_q[:, 0]])).reshape(-1).round(3).tolist()
+
     res = {}
     for force in (0.0, 3.0):
         (pj, xj), (pw, xw) = pushed(ej, sj, force), pushed(ew, sw, force)
         res[f"{force:g}N"] = dict(
-            object_dx_mm_c=pushed_c(force),
-            object_dx_mm_jax=(1e3 * (pj[..., 0] - sj.pipeline_state.qpos[:, obj_q[:, 0]])).reshape(-1).round(3).tolist(),
-            object_dx_mm_warp=(1e3 * (pw[..., 0] - sw.pipeline_state.qpos[:, obj_q[:, 0]])).reshape(-1).round(3).tolist(),
+            object_dx_mm_c=pushed_c(force), object_dx_mm_jax=dx_mm(pj, sj), object_dx_mm_warp=dx_mm(pw, sw),
             max_pos_diff_mm=float(1e3 * jnp.max(jnp.abs(pj - pw))),
             xfrc_zeroed_after=(float(jnp.abs(xj).max()), float(jnp.abs(xw).max())))
     out["xfrc_push"] = res

@@ -62,9 +62,9 @@ class SceneConfig:
     # How each TacTip is moved: "servo", the MG400's five servoed joints (the arm's inertia and tracking lag
     # included), or "cartesian", one carriage per arm on servoed x/y/z slides and a yaw hinge in the arm's
     # mounting frame: the same TCP motion (the controller still checks it against the MG400's reach and
-    # limits) with 8 instead of 10 arm dofs and no joint chain (2x faster training on the CPU). A mocap-driven mount would drop the
-    # arm dofs altogether but cannot carry a gripped object: friction sees a mocap body as at rest
-    # (benchmarks/kinematic_drive.py).
+    # limits) with 8 instead of 10 arm dofs and no joint chain (2x faster training on the CPU). A
+    # mocap-driven mount would drop the arm dofs altogether but cannot carry a gripped object: friction
+    # sees a mocap body as at rest (benchmarks/kinematic_drive.py).
     arm_drive: str = "servo"
     objects: tuple = ()
     fixed_objects: bool = False  # objects welded to the world (tests: pressing into a fixed box)
