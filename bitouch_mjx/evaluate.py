@@ -62,13 +62,12 @@ def main(argv: list[str] | None = None) -> int:
 
     episodes = args.episodes or int(getattr(env, "eval_episodes", 0) or DEFAULT_EPISODES)
     set_keys = {k.removeprefix("env.") for k, _ in args.settings}
-    if overrides.get("impl") == "warp" and "warp_naconmax" not in set_keys:
-        # warp_naconmax counts the contacts of all worlds (one buffer): keep the training run's contacts per
-        # world (its worlds per device) for this evaluation's worlds, one per episode, so that none are dropped.
-        worlds = max(int(ckpt.config["ppo"]["num_envs"]) // max(int(ckpt.config.get("devices", 1)), 1), 1)
-        naconmax = -(-int(overrides["warp_naconmax"]) // worlds) * episodes
-        if naconmax != int(overrides["warp_naconmax"]):
-            env = registry.make(task, **dict(overrides, warp_naconmax=naconmax))
+    if "warp_naconmax" not in set_keys:
+        # The training run's contacts per world (its worlds per device), for one world per episode here.
+        worlds = int(ckpt.config["ppo"]["num_envs"]) // max(int(ckpt.config.get("devices", 1)), 1)
+        scaled = driver.warp_contacts_for(overrides, worlds, episodes)
+        if scaled != overrides:
+            env = registry.make(task, **scaled)
     env_cfg = getattr(env, "config", None)
     episode_length = int(getattr(env_cfg, "episode_length", 0) or ckpt.config["env_config"]["episode_length"])
     metric_names = driver.eval_metric_names(env)

@@ -498,3 +498,13 @@ def test_auto_reset_merge_takes_done_worlds_from_the_fresh_batch(impl):
         assert merged._impl.contact__pos.shape == old._impl.contact__pos.shape == (16, 3)
         np.testing.assert_array_equal(np.asarray(merged._impl.contact__pos), np.asarray(old._impl.contact__pos))
         np.testing.assert_array_equal(np.asarray(merged._impl.nacon), np.asarray(old._impl.nacon))
+
+
+def test_warp_env_silences_iteration_cap_warnings_but_not_buffer_overflows():
+    pytest.importorskip("warp")
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType as O
+
+    env = envs.make("bi_lift", impl="warp", warp_naconmax=64, tactile_enabled=False)
+    mask = int(env.mjx_model.opt._impl.warn_overflow)
+    assert not mask & int(O.ITERATIONS | O.LS_ITERATIONS)
+    assert mask & int(O.NARROWPHASE) and mask & int(O.NEFC)  # contacts or constraint rows dropped: still said

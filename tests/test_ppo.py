@@ -144,6 +144,15 @@ def test_bad_sizes_and_divisibility_are_config_errors():
         driver.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
 
 
+def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
+    # 8 worlds sharing 64 contacts is 8 per world: 20 evaluation episodes need 160; 65 contacts round up to 9.
+    train = {"impl": "warp", "warp_naconmax": 64, "image_size": 32}
+    assert driver.warp_contacts_for(train, 8, 20) == {"impl": "warp", "warp_naconmax": 160, "image_size": 32}
+    assert driver.warp_contacts_for(dict(train, warp_naconmax=65), 8, 2)["warp_naconmax"] == 18
+    assert driver.warp_contacts_for({"image_size": 32}, 8, 20) == {"image_size": 32}  # the JAX impl: unchanged
+    assert train["warp_naconmax"] == 64  # the training run's overrides are not modified
+
+
 def test_every_tasks_full_preset_is_a_valid_brax_config():
     # Playground's ratio for every task, as docs/results.md states it: 81,920 env steps and 256 gradient
     # steps per update

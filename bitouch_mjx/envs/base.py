@@ -111,6 +111,8 @@ class BiTouchEnv(Env):
             raise ValueError("impl=warp needs warp_naconmax > 0 (contacts across all worlds, e.g. 8 x num_envs)")
         self._warp = config.impl == "warp"
         self.mjx_model = mjx.put_model(self.mj_model, impl=config.impl)
+        if self._warp:
+            self.mjx_model = _quiet_iteration_caps(self.mjx_model)
         self.controller = TcpController(self.mj_model, config.base_spacing_m, control_cfg, config.arm_drive)
         self.rest_tcp = np.asarray(lay.rest_tcp, np.float32) + shift.astype(np.float32)
         self.rest_tcp_task = self.rest_tcp - np.array([*self._origin, 0.0], np.float32)
@@ -305,3 +307,13 @@ class BiTouchEnv(Env):
         d.qpos[:], d.qvel[:], d.ctrl[:] = np.asarray(src.qpos), np.asarray(src.qvel), np.asarray(src.ctrl)
         mujoco.mj_forward(model, d)
         return model, d
+
+
+def _quiet_iteration_caps(m):
+    """MuJoCo Warp prints a line from every world that reaches a solver iteration cap (bi_lift's grip and the
+    line search do, routinely): thousands of lines in a training log. Those two warnings go; the buffer
+    overflows (contacts, constraint rows) still print."""
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType as O
+
+    mask = int(m.opt._impl.warn_overflow) & ~int(O.ITERATIONS | O.LS_ITERATIONS)
+    return m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(warn_overflow=mask)))

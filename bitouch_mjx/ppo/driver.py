@@ -204,6 +204,17 @@ def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
     return overrides, env_cfg.to_dict()
 
 
+def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds: int) -> dict[str, Any]:
+    """The overrides with warp_naconmax rescaled from `from_worlds` worlds to `to_worlds` (unchanged
+    unless impl=warp): MuJoCo Warp keeps one contact buffer for all worlds of a batch, so an evaluation over
+    more episodes than the training batch had worlds would otherwise drop contacts."""
+    out = dict(overrides)
+    if out.get("impl") == "warp" and int(out.get("warp_naconmax", 0)) > 0:
+        per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
+        out["warp_naconmax"] = per_world * max(int(to_worlds), 1)
+    return out
+
+
 def _make_env(task: str, overrides: Mapping[str, Any]):
     if task not in registry.task_names():
         raise ConfigError(f"unknown task {task!r}; choose from {', '.join(registry.task_names()) or '(none)'}")
@@ -418,7 +429,8 @@ def train(task: str,
     restore_from: a checkpoint or run dir to start from (params and normalizer; steps continue from it).
     """
     ppo_cfg, overrides, env_config, restored = prepare_run(task, ppo_config, env_overrides, restore_from, env)
-    if env is None:
+    env_given = env is not None
+    if not env_given:
         env = _make_env(task, overrides)
     final_metrics = eval_metric_names(env)
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
@@ -477,7 +489,10 @@ def train(task: str,
                 last_ckpt.append(checkpoint.save(ckpt_dir, params, dict(run_config, step=global_step)))
         if int(ppo_cfg.num_eval_episodes) > 0:
             if not eval_runner:
-                eval_runner.append(evaluation.EpisodeRunner(env, int(ppo_cfg.num_eval_episodes), episode_length,
+                episodes = int(ppo_cfg.num_eval_episodes)
+                eval_overrides = warp_contacts_for(overrides, int(ppo_cfg.num_envs) // ndev, episodes)
+                eval_env = env if env_given or eval_overrides == overrides else _make_env(task, eval_overrides)
+                eval_runner.append(evaluation.EpisodeRunner(eval_env, episodes, episode_length,
                                                             metric_names=final_metrics, make_policy=make_policy))
             result = eval_runner[0].run(params, seed=int(ppo_cfg.seed) + 1)
             reporter.log_scalars(int(current_step), {f"eval/{k}": v["mean"] for k, v in result.summary().items()})
