@@ -39,8 +39,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contacts-per-world", type=cli.positive_int, default=8,
                    help="warp_naconmax = this x worlds unless --set warp_naconmax=...")
     p.add_argument("--images", choices=("off", "on"), default="off", help="tactile images (default off)")
-    p.add_argument("--warp-warnings", action="store_true",
-                   help="keep MuJoCo Warp's in-kernel overflow printfs (linesearch cap etc.; off by default)")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
                    help="env config key (as bench/train --set); repeatable")
     p.add_argument("--json", dest="json_path", type=Path)
@@ -53,11 +51,7 @@ def make_env(task, impl, num_envs, args, overrides):
     o = dict(overrides, impl=impl)
     if impl == "warp" and not o.get("warp_naconmax"):
         o["warp_naconmax"] = args.contacts_per_world * num_envs
-    env = registry.make(task, **o)
-    if impl == "warp" and not args.warp_warnings:
-        m = env.mjx_model
-        env.mjx_model = m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(warn_overflow=0)))
-    return env
+    return registry.make(task, **o)  # the env silences Warp's iteration-cap printfs; overflows still print
 
 
 def nacon_report(env, state):
