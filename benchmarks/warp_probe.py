@@ -181,7 +181,8 @@ def main(argv=None) -> int:
         return 2
     with cli.quiet_stdout():
         import jax
-        from mujoco import mjx
+
+        from bitouch_mjx.ppo import driver
     if "warp" in impls:
         import warp as wp
 
@@ -192,12 +193,7 @@ def main(argv=None) -> int:
     base = {"tactile_enabled": args.images == "on"}
     overrides = cli.env_overrides(args.task, args.settings, base)
     out = dict(task=args.task, overrides=overrides, backend=jax.default_backend(),
-               devices=[str(d) for d in jax.local_devices()], jax=jax.__version__,
-               mujoco_mjx=getattr(mjx, "__version__", None), bench=[])
-    if "warp" in impls:
-        import warp as wp
-
-        out["warp"] = wp.__version__
+               devices=[str(d) for d in jax.local_devices()], versions=driver.versions(), bench=[])
     for impl in impls:
         t = time.time()
         env = make_env(args.task, impl, args.num_envs, args, overrides)

@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         backend=jax.default_backend(),
         devices=[str(d) for d in jax.local_devices()],
         device_kind=jax.local_devices()[0].device_kind,
-        jax=jax.__version__,
+        versions=driver.versions(),
         env=[],
         train=[],
     )

@@ -128,7 +128,10 @@ def test_bench_applies_env_settings(capsys, tmp_path):
             "--no-train", "--set", "speed_per_step=0.05", "--json", str(out)]
     code, _ = _run_in_process(bench.main, argv, capsys)
     assert code == 0
-    (row,) = json.loads(out.read_text())["env"]
+    report = json.loads(out.read_text())
+    (row,) = report["env"]
+    # a figure is only comparable with the stack that produced it
+    assert {"jax", "mujoco", "mujoco-mjx", "brax"} <= set(report["versions"])
     assert row["ok"] and row["num_envs"] == 4 and row["env_steps_per_s"] > 0
     assert row["overrides"]["speed_per_step"] == 0.05 and row["unstable_worlds"] == 0
 

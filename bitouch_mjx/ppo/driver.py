@@ -464,7 +464,7 @@ def train(task: str,
         devices=ndev,
         backend=jax.default_backend(),
         resumed_from=str(restored.path) if restored is not None else None,
-        versions=_versions(),
+        versions=versions(),
     ))
     if logdir is not None:
         name = checkpoint.CONFIG_NAME if not (logdir / checkpoint.CONFIG_NAME).exists() else (
@@ -554,9 +554,15 @@ def train(task: str,
                        env_steps_per_s_after_first_epoch=steady, metrics=summary, stopped_by_time_limit=stopped)
 
 
-def _versions() -> dict[str, str]:
-    import brax
-    import flax
+def versions() -> dict[str, str]:
+    """The stack a run or benchmark ran on; read from the installed distributions, since mujoco-mjx and
+    brax carry no usable __version__."""
+    from importlib import metadata
 
-    return dict(python=platform.python_version(), jax=jax.__version__, flax=flax.__version__,
-                brax=getattr(brax, "__version__", "?"))
+    out = dict(python=platform.python_version())
+    for dist in ("jax", "jaxlib", "flax", "optax", "brax", "mujoco", "mujoco-mjx", "warp-lang"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass  # warp-lang is optional; a --target install may lack metadata for others
+    return out
