@@ -173,3 +173,14 @@ def test_the_clis_compilation_cache_defaults_to_the_users_cache_dir_and_respects
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == expected.format(xdg=tmp_path / "xdg", tmp=tmp_path)
+
+
+@pytest.mark.parametrize("jax_first", [False, True], ids=["package-first", "jax-first"])
+def test_the_cpu_scheduler_flag_is_set_at_import_or_its_absence_is_reported(jax_first):
+    # the flag avoids a hang of XLA's CPU backend; it only works if set before the backend starts
+    code = ("import jax; jax.devices(); import bitouch_mjx" if jax_first else "import bitouch_mjx, jax; jax.devices()")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert ("import bitouch_mjx first" in proc.stderr) == jax_first, proc.stderr
