@@ -24,6 +24,12 @@ def _run_in_process(main, argv, capsys) -> tuple[int, str]:
     return code, capsys.readouterr().err
 
 
+def _repo_env(drop: tuple[str, ...] = (), **extra: str) -> dict[str, str]:
+    """This process's environment for a child Python that imports the repository's package."""
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    return dict(env, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), **extra)
+
+
 def _assert_one_line(err: str) -> None:
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1, err
@@ -141,7 +147,7 @@ def test_bench_applies_env_settings(capsys, tmp_path):
     ["-m", "bitouch_mjx.evaluate", "--checkpoint", "/no/such/dir"],
 ], ids=["train", "evaluate"])
 def test_the_real_processes_exit_2_with_one_line_and_no_traceback(argv):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    env = _repo_env()
     proc = subprocess.run([sys.executable, *argv], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr
     _assert_one_line(proc.stderr)
@@ -164,8 +170,7 @@ def test_a_nested_env_key_reaches_make_as_its_whole_section():
                                                     ("", "None")])
 def test_the_clis_compilation_cache_defaults_to_the_users_cache_dir_and_respects_jax_s_variable(
         tmp_path, user_setting, expected):
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env["XDG_CACHE_HOME"] = str(tmp_path / "xdg")
+    env = _repo_env(drop=("JAX_COMPILATION_CACHE_DIR",), XDG_CACHE_HOME=str(tmp_path / "xdg"))
     if user_setting is not None:
         env["JAX_COMPILATION_CACHE_DIR"] = user_setting.format(tmp=tmp_path)
     code = "from bitouch_mjx.ppo import cli; print(cli.use_compilation_cache())"
@@ -179,8 +184,7 @@ def test_the_clis_compilation_cache_defaults_to_the_users_cache_dir_and_respects
 def test_the_cpu_scheduler_flag_is_set_at_import_or_its_absence_is_reported(jax_first):
     # the flag avoids a hang of XLA's CPU backend; it only works if set before the backend starts
     code = ("import jax; jax.devices(); import bitouch_mjx" if jax_first else "import bitouch_mjx, jax; jax.devices()")
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env.update(PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), JAX_PLATFORMS="cpu")
+    env = _repo_env(drop=("XLA_FLAGS",), JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert ("import bitouch_mjx first" in proc.stderr) == jax_first, proc.stderr

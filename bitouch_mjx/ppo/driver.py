@@ -564,5 +564,5 @@ def versions() -> dict[str, str]:
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
-            pass  # warp-lang is optional; a --target install may lack metadata for others
+            pass  # optional (warp-lang): left out
     return out
