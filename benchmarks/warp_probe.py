@@ -137,7 +137,7 @@ def compare(envs, n, k_steps):
     # (C MuJoCo: the object slides 136.38 mm in every world).
     def pushed(env, s, force):
         def one(s):
-            model = env._model(s.info["object"])
+            model = env._model(s.info)
             d = s.pipeline_state
             xfrc = jnp.zeros_like(d.xfrc_applied).at[jnp.asarray(env._obj_bodies), 0].set(force)
             d = physics_steps(model, d.replace(xfrc_applied=xfrc), env.controller.servo_targets(s.info["target"]),

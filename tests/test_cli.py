@@ -63,6 +63,8 @@ def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path
     ("arm_drive=mocap", "unknown arm_drive 'mocap'"),
     ("impl=mjc", "unknown impl 'mjc'"),
     ("impl=warp", "impl=warp needs warp_naconmax > 0"),
+    ("randomise.tip_friction=1.2,0.8", "randomise.tip_friction must be (low, high) with 0 < low <= high"),
+    ("randomise.image_noise=-0.1", "randomise.image_noise must not be negative"),
 ])
 def test_train_rejects_an_unknown_drive_or_physics_impl_before_writing(setting, message, capsys, tmp_path):
     """A real task: the env's ValueError (raised before anything compiles) is one line, exit 2."""

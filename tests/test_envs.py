@@ -102,6 +102,10 @@ def test_make_rejects_unknown_task_and_key():
         envs.make("bi_juggle")
     with pytest.raises(KeyError, match="no config key"):
         envs.make("bi_push", not_a_key=1)
+    with pytest.raises(KeyError, match="bi_push.randomise has no config key 'friction'"):
+        envs.make("bi_push", randomise=dict(friction=(0.8, 1.2)))
+    section = envs.make("bi_push", tactile_enabled=False, randomise=dict(tip_friction=(0.8, 1.2))).config.randomise
+    assert section.tip_friction == (0.8, 1.2) and section.object_mass == (1.0, 1.0)  # the rest kept
     with pytest.raises(ValueError, match="gum_line must be objects or tcps"):
         envs.make("bi_gather", gum_line="cubes")
 
@@ -362,13 +366,85 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
                 perturb_force=info["perturb_force"].at[0].set(force), perturb_dir=info["perturb_dir"].at[0].set(np.pi / 2),
                 perturb_obj=info["perturb_obj"].at[0].set(1))
     d, info = env.perturb(d, info)
-    model = env._model(info["object"])
+    model = env._model(info)
     d1 = jax.jit(physics_steps, static_argnums=3)(model, d, d.ctrl, env.perturb_substeps)
     dof = int(env._obj_dof[1])
     dv = float(d1.qvel[dof + 1] - d.qvel[dof + 1])
     expected = force * env.config.perturbation_duration_s / env.config.cube_mass_kg  # F Δt / m along +y
     assert dv == pytest.approx(expected, rel=0.10)
     assert float(info["perturbations"]) == 1.0
+
+
+def test_table_friction_randomisation_scales_a_sliding_cubes_deceleration():
+    """A cube sliding on the table slows at μ·s·g: μ = 0.065 (object-table), s the episode's scale."""
+    from bitouch_mjx.models.sim import physics_steps
+
+    env, reset, _ = compiled("bi_gather")
+    state = reset(jax.random.split(jax.random.PRNGKey(9), N))
+    info = info_of(state, 0)
+    assert info["dynamics"] == {}  # nothing randomised by default
+    d = jax.tree.map(lambda x: x[0], state.pipeline_state)
+    dof = int(env._obj_dof[0])  # cube 1 moves in +x, towards cube 2 and away from its own sensor
+    substep = jax.jit(physics_steps, static_argnums=3)
+    v0, n = 0.2, 20
+    for scale in (1.0, 2.0):
+        model = env._model(dict(info, dynamics={"table_friction": jnp.asarray(scale)}))
+        x = d.replace(qvel=d.qvel.at[dof].set(v0))
+        for _ in range(n):
+            x = substep(model, x, x.ctrl, 1)
+        dv = v0 - float(x.qvel[dof])
+        expected = 0.065 * scale * 9.81 * n * env.config.sim_dt  # 0.064 m/s at s = 1, 0.128 at s = 2
+        assert dv == pytest.approx(expected, rel=0.05), scale
+
+
+def test_randomised_dynamics_are_drawn_per_episode_and_leave_the_other_draws_alone():
+    ranges = dict(tip_friction=(0.5, 1.5), table_friction=(1.0, 1.0), skin_stiffness=(0.8, 1.2),
+                  object_mass=(0.5, 2.0))
+    env = envs.make("bi_gather", tactile_enabled=False, randomise=ranges)
+    plain = envs.make("bi_gather", tactile_enabled=False)
+    keys = jax.random.split(jax.random.PRNGKey(3), 8)
+    state, base = jax.jit(jax.vmap(env.reset))(keys), jax.jit(jax.vmap(plain.reset))(keys)
+    dyn = state.info["dynamics"]
+    assert sorted(dyn) == ["skin_stiffness", "tip_friction"]  # a (1, 1) range is not drawn
+    for name in dyn:
+        lo, hi = ranges[name]
+        v = np.asarray(dyn[name])
+        assert np.all((v >= lo) & (v <= hi)) and len(np.unique(v)) == 8, name
+    mass = np.asarray(state.info["object"].mass)
+    ratio = mass / np.asarray(base.info["object"].mass)
+    assert np.all((ratio >= 0.5) & (ratio <= 2.0)) and len(np.unique(ratio[:, 0])) == 8
+    assert np.allclose(ratio[:, 0], ratio[:, 1])  # one scale per episode for both cubes
+    for key in ("perturb_step", "perturb_force", "gap_start"):  # the task's own draws are unchanged
+        assert np.array_equal(np.asarray(state.info[key]), np.asarray(base.info[key])), key
+    info0 = jax.tree.map(lambda x: x[0], state.info)
+    model, m = env._model(info0), env.mj_model
+    s_tip, s_skin = float(info0["dynamics"]["tip_friction"]), float(info0["dynamics"]["skin_stiffness"])
+    friction = np.asarray(model.pair_friction)[:, 0]
+    assert np.allclose(friction[env._tip_pairs], 0.65 * s_tip, rtol=1e-5)
+    assert np.allclose(friction[env._table_pairs], 0.065, rtol=1e-5)
+    others = np.setdiff1d(np.arange(m.npair), np.concatenate([env._tip_pairs, env._table_pairs]))
+    assert len(others) == 1 and np.allclose(friction[others], m.pair_friction[others, 0])  # cube-cube
+    k_skin = env.config.skin_stiffness_npm * s_skin  # bi_gather's skin: 45 N/m as built
+    assert np.allclose(np.asarray(model.jnt_stiffness)[env._core_joints], k_skin, rtol=1e-5)
+    cpu_model, _ = env.to_mujoco(jax.tree.map(lambda x: x[0], state))  # the CPU copy agrees
+    assert np.allclose(cpu_model.pair_friction[env._tip_pairs, 0], 0.65 * s_tip, rtol=1e-5)
+    with pytest.raises(ValueError, match="randomise.tip_friction"):
+        envs.make("bi_gather", tactile_enabled=False, randomise=dict(ranges, tip_friction=(0.0, 1.0)))
+
+
+def test_image_randomisation_reaches_the_tactile_observation():
+    keys = jax.random.split(jax.random.PRNGKey(4), 4)
+    noisy = envs.make("bi_reorient", image_size=16, randomise=dict(image_noise=0.05))
+    plain = envs.make("bi_reorient", image_size=16)
+    seen = np.asarray(jax.jit(jax.vmap(noisy.reset))(keys).obs["tactile"])
+    clean = np.asarray(jax.jit(jax.vmap(plain.reset))(keys).obs["tactile"])
+    # The sensors start clear of the object, so the clean images are 0, and images are clipped to [0, 1]:
+    # noise N(0, σ²) shows as max(0, n), positive half the time, with mean σ/√(2π) = 0.0199.
+    assert np.all(clean == 0.0)
+    assert np.mean(seen > 0) == pytest.approx(0.5, abs=0.05)  # 2,048 pixels
+    assert np.mean(seen) == pytest.approx(0.05 / np.sqrt(2 * np.pi), rel=0.1)
+    with pytest.raises(ValueError, match="randomise.image_gain"):
+        envs.make("bi_reorient", image_size=16, randomise=dict(image_gain=-0.1))
 
 
 def test_bi_lift_yaw_ignores_a_half_turn_about_the_contact_line():

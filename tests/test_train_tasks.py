@@ -48,13 +48,17 @@ def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
 
 def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
     logdir = tmp_path / "run"
-    assert tiny_train(logdir, "bi_gather", "--set", "gum_line=objects") == 0
+    # with domain randomisation, which the resumed stage and the evaluation keep
+    assert tiny_train(logdir, "bi_gather", "--set", "gum_line=objects", "--set", "randomise.table_friction=0.5,1.5",
+                      "--set", "randomise.image_noise=0.01") == 0
     assert train.main(["--logdir", str(logdir), "--task", "bi_gather", "--resume", "--num-timesteps", "1024",
                        "--no-progress", "--set", "gum_line=tcps", "--set", "num_evals=2"]) == 0
     ckpt = checkpoint.load(logdir)
     assert ckpt.step == 3072
     assert ckpt.config["env_overrides"]["gum_line"] == "tcps"
     assert ckpt.config["env_config"]["gum_line"] == "tcps" and ckpt.config["env_config"]["image_size"] == 8
+    assert ckpt.config["env_config"]["randomise"]["table_friction"] == [0.5, 1.5]
+    assert ckpt.config["env_config"]["randomise"]["image_noise"] == 0.01
     first = json.loads((logdir / "checkpoints" / f"{2048:012d}" / "config.json").read_text())
     assert first["env_config"]["gum_line"] == "objects"
     data = check_evaluation(logdir, "bi_gather", tmp_path, capsys)

@@ -4,8 +4,9 @@
 own bookkeeping (TCP targets, goals, counters, its rng) lives in `state.info`, so that `step` is pure and
 a full reset (see `wrappers.ResamplingAutoResetWrapper`) re-samples everything.
 
-Object shapes and masses that a task randomises per episode are kept in `state.info["object"]` and put
-into the model at each step (`model.replace(...)`), so one compiled env covers every object size.
+Object shapes and masses that a task randomises per episode are kept in `state.info["object"]`, and the
+domain-randomisation scales (config `randomise`) in `state.info["dynamics"]`; both are put into the model at
+each step (`model.replace(...)`), so one compiled env covers every object size and every sampled dynamics.
 """
 from __future__ import annotations
 
@@ -60,6 +61,15 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         impl="jax",
         warp_naconmax=0,
         warp_njmax=64,
+        # Randomisation for sim-to-real, all off by default. Dynamics: each episode scales these by a factor
+        # drawn from U(low, high), e.g. --set randomise.tip_friction=0.8,1.2; (1, 1) leaves a quantity as built
+        # and out of the compiled step. Friction: the pairs' sliding coefficients (tip-object and tip-tip;
+        # object-table); skin_stiffness: the TacTip cores' springs; object_mass: on top of the task's own mass
+        # sampling. Images (every image, every step; tactile/randomise.py): shift up to ±image_shift_px, blur σ
+        # up to image_blur_px, gain 1 ± image_gain, additive noise of σ image_noise.
+        randomise=ml_collections.ConfigDict(dict(
+            tip_friction=(1.0, 1.0), table_friction=(1.0, 1.0), skin_stiffness=(1.0, 1.0), object_mass=(1.0, 1.0),
+            image_shift_px=0.0, image_blur_px=0.0, image_gain=0.0, image_noise=0.0)),
     ))
 
 
@@ -77,6 +87,25 @@ def box_inertia(size, mass):
     task's objects are boxes (a sphere's or capsule's half-sizes would give a wrong, singular inertia)."""
     sx, sy, sz = size[:, 0], size[:, 1], size[:, 2]
     return mass[:, None] / 3.0 * jnp.stack([sy**2 + sz**2, sx**2 + sz**2, sx**2 + sy**2], -1)
+
+
+DYNAMICS_RANDOMISED = ("tip_friction", "table_friction", "skin_stiffness", "object_mass")
+
+
+def randomised_scales(config: ml_collections.ConfigDict) -> dict[str, tuple[float, float]]:
+    """The config's dynamics randomisation ranges that are not (1, 1); ValueError for a bad range or a
+    negative image amplitude."""
+    for name, value in config.randomise.items():
+        if name.startswith("image_") and not value >= 0.0:
+            raise ValueError(f"randomise.{name} must not be negative, got {value}")
+    out = {}
+    for name in DYNAMICS_RANDOMISED:
+        rng = config.randomise[name]
+        if len(rng) != 2 or not 0.0 < rng[0] <= rng[1]:
+            raise ValueError(f"randomise.{name} must be (low, high) with 0 < low <= high, got {tuple(rng)}")
+        if tuple(rng) != (1.0, 1.0):
+            out[name] = (float(rng[0]), float(rng[1]))
+    return out
 
 
 class BiTouchEnv(Env):
@@ -124,6 +153,13 @@ class BiTouchEnv(Env):
         self._obj_dof = np.array([m.jnt_dofadr[m.joint(f"{o.name}_free").id] for o in scene_cfg.objects], int)
         self._core_qpos = np.array([[m.jnt_qposadr[m.joint(f"{a}/core_{ax}").id] for ax in "xyz"]
                                     for a in scene.ARMS])
+        self._core_joints = np.array([m.joint(f"{a}/core_{ax}").id for a in scene.ARMS for ax in "xyz"], int)
+        cores = {m.geom(f"{a}/core_geom").id for a in scene.ARMS}
+        table = m.geom("table_surface").id
+        pairs = list(zip(m.pair_geom1, m.pair_geom2))
+        self._tip_pairs = np.array([i for i, p in enumerate(pairs) if cores & set(p)], int)
+        self._table_pairs = np.array([i for i, p in enumerate(pairs) if table in p], int)
+        self._randomised = randomised_scales(config)
         self._renderer = self._make_renderer() if config.tactile_enabled else None
 
     # --- task hooks -------------------------------------------------------------------------------
@@ -154,12 +190,22 @@ class BiTouchEnv(Env):
 
     perturb_substeps = 0
 
+    def sample_dynamics(self, rng) -> dict[str, jax.Array]:
+        """Per-episode domain-randomisation scales, one scalar per randomised quantity (none by default)."""
+        keys = jax.random.split(rng, max(len(self._randomised), 1))
+        return {name: jax.random.uniform(k, (), minval=lo, maxval=hi)
+                for k, (name, (lo, hi)) in zip(keys, self._randomised.items())}
+
     # --- brax Env API -----------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
+        # Its own key (folded in, not split off) keeps every other draw of an episode as it was without it.
+        dyn = self.sample_dynamics(jax.random.fold_in(rng, 0xD1))
         rng, k_obj, k_task = jax.random.split(rng, 3)
         obj = self.sample_objects(k_obj)
+        if "object_mass" in dyn:
+            obj = dataclasses.replace(obj, mass=obj.mass * dyn.pop("object_mass"))
         poses, target, task_info = self.reset_task(k_task, obj)
-        model = self._model(obj)
+        model = self._model(dict(object=obj, dynamics=dyn))
         data = (mjx.make_data(self.mj_model, impl="warp", naconmax=self.config.warp_naconmax,
                               njmax=self.config.warp_njmax) if self._warp else mjx.make_data(self.mj_model))
         # A task's start pose must lie in the workspace box (every point of which the tests check is
@@ -174,7 +220,7 @@ class BiTouchEnv(Env):
         # Kinematics is all the reset observation needs (poses of sites, bodies, geoms); the first
         # mjx.step runs the full forward pass. A full mjx.forward here costs a substep and its compile.
         data = mjx.kinematics(model, data)
-        info = dict(rng=rng, target=target, object=obj, unstable=jnp.zeros(()), **task_info)
+        info = dict(rng=rng, target=target, object=obj, dynamics=dyn, unstable=jnp.zeros(()), **task_info)
         tcp = self.measured_tcp(data)
         _, _, metrics, info = self.task_step(data, info, tcp)
         metrics = jax.tree.map(jnp.zeros_like, metrics)
@@ -185,7 +231,7 @@ class BiTouchEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         info = dict(state.info)
         info["rng"], _ = jax.random.split(info["rng"])
-        model = self._model(info["object"])
+        model = self._model(info)
         target = self.controller.integrate(info["target"], action)
         ctrl = self.controller.servo_targets(target)
         data, info = self.perturb(state.pipeline_state, info)
@@ -235,8 +281,17 @@ class BiTouchEnv(Env):
     def world_frame(self, pose_task):
         return pose_task + jnp.array([*self._origin, 0.0])
 
-    def _model(self, obj: ObjectParams) -> mjx.Model:
+    def _model(self, info: dict) -> mjx.Model:
+        """The model of an episode: its object shapes and masses (info['object']) and its randomised
+        dynamics (info['dynamics'])."""
         m = self.mjx_model
+        obj, dyn = info["object"], info.get("dynamics", {})
+        if "tip_friction" in dyn:
+            m = m.replace(pair_friction=m.pair_friction.at[self._tip_pairs, :2].multiply(dyn["tip_friction"]))
+        if "table_friction" in dyn:
+            m = m.replace(pair_friction=m.pair_friction.at[self._table_pairs, :2].multiply(dyn["table_friction"]))
+        if "skin_stiffness" in dyn:
+            m = m.replace(jnt_stiffness=m.jnt_stiffness.at[self._core_joints].multiply(dyn["skin_stiffness"]))
         g, b = self._obj_geoms, self._obj_bodies
         inertia = box_inertia(obj.size, obj.mass)
         return m.replace(
@@ -261,7 +316,9 @@ class BiTouchEnv(Env):
     def _make_renderer(self):
         from bitouch_mjx.tactile import TactileConfig, TactileRenderer
 
-        cfg = TactileConfig(image_size=self.config.image_size, image_mode=self.config.image_mode)
+        r = self.config.randomise
+        cfg = TactileConfig(image_size=self.config.image_size, image_mode=self.config.image_mode,
+                            shift_px=r.image_shift_px, blur_px=r.image_blur_px, gain=r.image_gain, noise=r.image_noise)
         names = [f"{o.name}_geom" for o in self.scene_config.objects]
         return TactileRenderer(self.mj_model, object_geoms=names, config=cfg)
 
@@ -279,7 +336,8 @@ class BiTouchEnv(Env):
         objs = self.object_poses(data)
         oyaw = objs[:, 3]
         obj_feats = jnp.concatenate([objs[:, :3], jnp.cos(oyaw)[:, None], jnp.sin(oyaw)[:, None]], -1)
-        force = self.core_deflection(data) * self.config.skin_stiffness_npm  # N, spring force per axis
+        stiffness = self.config.skin_stiffness_npm * info["dynamics"].get("skin_stiffness", 1.0)  # the episode's
+        force = self.core_deflection(data) * stiffness  # N, spring force per axis
         privileged = jnp.concatenate([obj_feats.reshape(-1), force.reshape(-1), self.privileged_goal(info),
                                       info["object"].size.reshape(-1)]).astype(jnp.float32)
         return {"tactile": self.tactile(data, info), "proprio": proprio, "privileged": privileged}
@@ -299,6 +357,10 @@ class BiTouchEnv(Env):
         model.geom_size[self._obj_geoms] = np.asarray(obj.size)
         model.body_mass[self._obj_bodies] = np.asarray(obj.mass)
         model.body_inertia[self._obj_bodies] = np.asarray(box_inertia(obj.size, obj.mass))  # as _model does
+        dyn = {k: float(v) for k, v in state.info.get("dynamics", {}).items()}
+        model.pair_friction[self._tip_pairs, :2] *= dyn.get("tip_friction", 1.0)
+        model.pair_friction[self._table_pairs, :2] *= dyn.get("table_friction", 1.0)
+        model.jnt_stiffness[self._core_joints] *= dyn.get("skin_stiffness", 1.0)
         d = mujoco.MjData(model)
         # The state alone, and mj_forward derives the rest: a reset state's mass matrix is still zero (reset
         # runs kinematics only), and copying it whole (mjx.get_data_into) makes MuJoCo warn that it is singular.
