@@ -192,13 +192,15 @@ class BiTouchEnv(Env):
 
     def sample_dynamics(self, rng) -> dict[str, jax.Array]:
         """Per-episode domain-randomisation scales, one scalar per randomised quantity (none by default)."""
-        keys = jax.random.split(rng, max(len(self._randomised), 1))
+        if not self._randomised:
+            return {}
+        keys = jax.random.split(rng, len(self._randomised))
         return {name: jax.random.uniform(k, (), minval=lo, maxval=hi)
                 for k, (name, (lo, hi)) in zip(keys, self._randomised.items())}
 
     # --- brax Env API -----------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
-        # Its own key (folded in, not split off) keeps every other draw of an episode as it was without it.
+        # Its own key (folded in, not split off) keeps every other draw of an episode as it is without it.
         dyn = self.sample_dynamics(jax.random.fold_in(rng, 0xD1))
         rng, k_obj, k_task = jax.random.split(rng, 3)
         obj = self.sample_objects(k_obj)
