@@ -2,10 +2,17 @@
 each sensor pushes at full speed and turns (at up to the yaw-rate limit) to head for the other cube.
 
     python benchmarks/gather_scripted.py --episodes 20 --gain 0.5 --set perturbation_count=0,0
+
+`--action` tries other action spaces than the task's (forward speed and turn, `steer`): `lateral` adds a
+sideways speed (TCP-frame x, y and turn; speed at most the task's limit), which pushes along the line
+between the cubes and closes the sideways offset of the push point; `paper` is the original code's (the
+sensor advances at 4 mm/s by itself, the action is the sideways speed and the turn). Both only swap the
+controller's action axes here, for this script.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +28,8 @@ def main():
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=1000, help="as evaluate's default")
     p.add_argument("--gain", type=float, default=0.5, help="share of the heading error turned in a step")
+    p.add_argument("--action", choices=("steer", "lateral", "paper"), default="steer")
+    p.add_argument("--lateral-gain", type=float, default=0.5, help="share of the sideways offset closed in a step")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     if args.episodes < 1:
@@ -30,16 +39,39 @@ def main():
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
     env = envs.make("bi_gather", image_size=32, **overrides)
-    yaw_step = env.controller.cfg.max_yaw_rate_radps * env.controller.cfg.ctrl_dt_s
+    if args.action != "steer":
+        env.controller.cfg = dataclasses.replace(env.controller.cfg, action_axes=("x", "y", "rz"))
+    cfg = env.controller.cfg
+    yaw_step = cfg.max_yaw_rate_radps * cfg.ctrl_dt_s
 
     def policy(state):
         cubes = jax.vmap(env.object_poses)(state.pipeline_state)[:, :, :2]
         tcp = jax.vmap(env.measured_tcp)(state.pipeline_state)
         other = cubes[:, ::-1]
-        heading = jnp.arctan2(other[..., 1] - tcp[..., 1], other[..., 0] - tcp[..., 0])
-        error = wrap_angle(heading - tcp[..., 3])
-        rz = jnp.clip(args.gain * error / yaw_step, -1.0, 1.0)
-        return jnp.stack([jnp.ones_like(rz), rz], -1).reshape(args.episodes, -1)
+        if args.action == "steer":
+            heading = jnp.arctan2(other[..., 1] - tcp[..., 1], other[..., 0] - tcp[..., 0])
+            rz = jnp.clip(args.gain * wrap_angle(heading - tcp[..., 3]) / yaw_step, -1.0, 1.0)
+            return jnp.stack([jnp.ones_like(rz), rz], -1).reshape(args.episodes, -1)
+        # Push along the line from the cube to the other cube, from a point just behind the cube on it.
+        line = other - cubes
+        u = line / jnp.maximum(jnp.linalg.norm(line, axis=-1, keepdims=True), 1e-6)
+        rz = jnp.clip(args.gain * wrap_angle(jnp.arctan2(u[..., 1], u[..., 0]) - tcp[..., 3]) / yaw_step, -1.0, 1.0)
+        behind = cubes - u * (state.info["object"].size[:, :, :1] + 0.003)
+        offset = behind - tcp[..., :2]
+        sideways = args.lateral_gain * (offset - jnp.sum(offset * u, -1, keepdims=True) * u) / cfg.ctrl_dt_s
+        c, s = jnp.cos(tcp[..., 3]), jnp.sin(tcp[..., 3])
+
+        def tcp_frame(v):  # task-frame (x, y) velocity → (forward, sideways) in units of the speed limit
+            return (c * v[..., 0] + s * v[..., 1]) / cfg.max_speed_mps, (c * v[..., 1] - s * v[..., 0]) / cfg.max_speed_mps
+
+        if args.action == "lateral":
+            v = cfg.max_speed_mps * u + sideways
+            speed = jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+            v = v * jnp.minimum(1.0, cfg.max_speed_mps / speed)
+            forward, side = tcp_frame(v)
+        else:  # paper: 4 mm/s forward by itself
+            forward, side = jnp.full_like(rz, 0.004 / cfg.max_speed_mps), tcp_frame(sideways)[1]
+        return jnp.stack([forward, jnp.clip(side, -1.0, 1.0), rz], -1).reshape(args.episodes, -1)
 
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes))
@@ -50,7 +82,7 @@ def main():
         hit = (np.asarray(state.metrics["success"]) > 0) & (first < 0)
         first[hit] = t + 1
     steps = first[first > 0]
-    print(f"bi_gather scripted steering: success {steps.size}/{args.episodes}", end="")
+    print(f"bi_gather scripted ({args.action}): success {steps.size}/{args.episodes}", end="")
     print(f"; steps to success {steps.mean():.0f} (min {steps.min()}, max {steps.max()})" if steps.size else "")
     # Both sensors at full speed close the gap by at most 2 x max speed x ctrl_dt a step: far starts run out of time.
     closing = 2 * env.config.max_speed_mps * env.config.ctrl_dt * 1000
