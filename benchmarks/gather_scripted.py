@@ -62,7 +62,8 @@ def main():
         c, s = jnp.cos(tcp[..., 3]), jnp.sin(tcp[..., 3])
 
         def tcp_frame(v):  # task-frame (x, y) velocity → (forward, sideways) in units of the speed limit
-            return (c * v[..., 0] + s * v[..., 1]) / cfg.max_speed_mps, (c * v[..., 1] - s * v[..., 0]) / cfg.max_speed_mps
+            forward, side = c * v[..., 0] + s * v[..., 1], c * v[..., 1] - s * v[..., 0]
+            return forward / cfg.max_speed_mps, side / cfg.max_speed_mps
 
         if args.action == "lateral":
             v = cfg.max_speed_mps * u + sideways
