@@ -151,9 +151,8 @@ class BiTouchEnv(Env):
         self._obj_bodies = np.array([m.body(o.name).id for o in scene_cfg.objects], int)
         self._obj_qpos = np.array([m.jnt_qposadr[m.joint(f"{o.name}_free").id] for o in scene_cfg.objects], int)
         self._obj_dof = np.array([m.jnt_dofadr[m.joint(f"{o.name}_free").id] for o in scene_cfg.objects], int)
-        self._core_qpos = np.array([[m.jnt_qposadr[m.joint(f"{a}/core_{ax}").id] for ax in "xyz"]
-                                    for a in scene.ARMS])
         self._core_joints = np.array([m.joint(f"{a}/core_{ax}").id for a in scene.ARMS for ax in "xyz"], int)
+        self._core_qpos = m.jnt_qposadr[self._core_joints].reshape(len(scene.ARMS), 3)
         cores = {m.geom(f"{a}/core_geom").id for a in scene.ARMS}
         table = m.geom("table_surface").id
         pairs = list(zip(m.pair_geom1, m.pair_geom2))
@@ -288,12 +287,9 @@ class BiTouchEnv(Env):
         dynamics (info['dynamics'])."""
         m = self.mjx_model
         obj, dyn = info["object"], info.get("dynamics", {})
-        if "tip_friction" in dyn:
-            m = m.replace(pair_friction=m.pair_friction.at[self._tip_pairs, :2].multiply(dyn["tip_friction"]))
-        if "table_friction" in dyn:
-            m = m.replace(pair_friction=m.pair_friction.at[self._table_pairs, :2].multiply(dyn["table_friction"]))
-        if "skin_stiffness" in dyn:
-            m = m.replace(jnt_stiffness=m.jnt_stiffness.at[self._core_joints].multiply(dyn["skin_stiffness"]))
+        if dyn:
+            friction, stiffness = self._randomised_fields(dyn, m.pair_friction, m.jnt_stiffness)
+            m = m.replace(pair_friction=friction, jnt_stiffness=stiffness)
         g, b = self._obj_geoms, self._obj_bodies
         inertia = box_inertia(obj.size, obj.mass)
         return m.replace(
@@ -303,6 +299,17 @@ class BiTouchEnv(Env):
             geom_aabb=m.geom_aabb.at[g, 1].set(obj.size) if self._warp else m.geom_aabb.at[g, 3:].set(obj.size),
             body_mass=m.body_mass.at[b].set(obj.mass),
             body_inertia=m.body_inertia.at[b].set(inertia))
+
+    def _randomised_fields(self, dyn: dict, pair_friction, jnt_stiffness):
+        """(pair_friction, jnt_stiffness) as jax arrays with an episode's randomised scales applied."""
+        friction, stiffness = jnp.asarray(pair_friction), jnp.asarray(jnt_stiffness)
+        if "tip_friction" in dyn:
+            friction = friction.at[self._tip_pairs, :2].multiply(dyn["tip_friction"])
+        if "table_friction" in dyn:
+            friction = friction.at[self._table_pairs, :2].multiply(dyn["table_friction"])
+        if "skin_stiffness" in dyn:
+            stiffness = stiffness.at[self._core_joints].multiply(dyn["skin_stiffness"])
+        return friction, stiffness
 
     def object_poses(self, data: mjx.Data):
         """(n_obj, 4) object (x, y, z, yaw) in the task frame."""
@@ -359,10 +366,10 @@ class BiTouchEnv(Env):
         model.geom_size[self._obj_geoms] = np.asarray(obj.size)
         model.body_mass[self._obj_bodies] = np.asarray(obj.mass)
         model.body_inertia[self._obj_bodies] = np.asarray(box_inertia(obj.size, obj.mass))  # as _model does
-        dyn = {k: float(v) for k, v in state.info.get("dynamics", {}).items()}
-        model.pair_friction[self._tip_pairs, :2] *= dyn.get("tip_friction", 1.0)
-        model.pair_friction[self._table_pairs, :2] *= dyn.get("table_friction", 1.0)
-        model.jnt_stiffness[self._core_joints] *= dyn.get("skin_stiffness", 1.0)
+        if state.info.get("dynamics"):  # as _model does
+            friction, stiffness = self._randomised_fields(state.info["dynamics"], model.pair_friction,
+                                                          model.jnt_stiffness)
+            model.pair_friction[:], model.jnt_stiffness[:] = np.asarray(friction), np.asarray(stiffness)
         d = mujoco.MjData(model)
         # The state alone, and mj_forward derives the rest: a reset state's mass matrix is still zero (reset
         # runs kinematics only), and copying it whole (mjx.get_data_into) makes MuJoCo warn that it is singular.
