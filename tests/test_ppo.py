@@ -230,7 +230,11 @@ def test_resume_continues_the_step_count_and_keeps_old_checkpoints(trained_run):
     after = {p.name: p for p in checkpoint.list_checkpoints(trained_run)}
     assert set(before) < set(after) and max(int(n) for n in after) == 4096 + 2048
     assert all((after[n] / "config.json").read_text() == text for n, text in before.items())
-    assert json.loads((trained_run / "config.json").read_text())["resumed_from"] is None
+    # config.json is the run as last started; the first start's is kept, named by where it handed over
+    resumed = json.loads((trained_run / "config.json").read_text())
+    assert resumed["resumed_from"] == str(trained_run / "checkpoints" / f"{4096:012d}")
+    first = json.loads((trained_run / f"config.until-{4096:012d}.json").read_text())
+    assert first["resumed_from"] is None and first["ppo"]["num_timesteps"] == 4096
 
 
 # --- every local device: two CPU devices in a subprocess ------------------------------------------------

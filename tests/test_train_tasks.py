@@ -61,6 +61,10 @@ def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
     assert ckpt.config["env_config"]["randomise"]["image_noise"] == 0.01
     first = json.loads((logdir / "checkpoints" / f"{2048:012d}" / "config.json").read_text())
     assert first["env_config"]["gum_line"] == "objects"
+    # the logdir's config.json is the current stage; the first stage's is kept beside it
+    assert json.loads((logdir / "config.json").read_text())["env_config"]["gum_line"] == "tcps"
+    kept = json.loads((logdir / f"config.until-{2048:012d}.json").read_text())
+    assert kept["env_config"]["gum_line"] == "objects" and kept["resumed_from"] is None
     data = check_evaluation(logdir, "bi_gather", tmp_path, capsys)
     assert data["step"] == 3072
 

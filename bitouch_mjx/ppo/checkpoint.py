@@ -3,6 +3,7 @@
 Layout of a run's logdir:
 
     LOGDIR/config.json                      the run: task, ppo config, env overrides, network, obs sizes
+    LOGDIR/config.until-000000409600.json   a resumed run's earlier config, used up to that step
     LOGDIR/checkpoints/000000409600/        one checkpoint per epoch, named by cumulative env steps
         params/                             Orbax pytree: normalizer statistics, policy, value params
         config.json                         the run's config plus "step" (the checkpoint is self-contained)

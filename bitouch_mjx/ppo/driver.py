@@ -467,9 +467,12 @@ def train(task: str,
         versions=versions(),
     ))
     if logdir is not None:
-        name = checkpoint.CONFIG_NAME if not (logdir / checkpoint.CONFIG_NAME).exists() else (
-            f"config.resume-{step_offset:012d}.json")
-        (logdir / name).write_text(json.dumps(run_config, indent=2, sort_keys=True))
+        # config.json is the run as last started (a curriculum's current stage); an earlier start's config
+        # is kept as config.until-STEP.json, STEP being where it handed over.
+        top = logdir / checkpoint.CONFIG_NAME
+        if top.exists():
+            top.replace(logdir / f"config.until-{step_offset:012d}.json")
+        top.write_text(json.dumps(run_config, indent=2, sort_keys=True))
 
     total = planned_env_steps(ppo_cfg)
     reporter = ProgressReporter(total, step_offset, logdir, headline, env_metrics, final_metrics, show_progress,
