@@ -49,6 +49,7 @@ def _assert_one_line(err: str) -> None:
     ["--set", "missing_equals_sign"],
     ["--set", "speed_per_step=fast"],  # an env key with a value of the wrong type
     ["--set", "batch_size=7"],  # 7 x 4 minibatches is not a multiple of 32 envs
+    ["--set", "desired_kl=-0.01"],
     ["--resume"],  # resume needs the run: --logdir or a DIR
 ], ids=lambda a: " ".join(a))
 def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path):

@@ -346,6 +346,21 @@ def test_evaluate_applies_env_settings_on_top_of_the_runs(trained_run, capsys):
     assert len(err.strip().splitlines()) == 1 and "unknown env config key" in err
 
 
+def test_desired_kl_adapts_the_learning_rate(trained_run, tmp_path):
+    from bitouch_mjx import train
+
+    fixed = json.loads((trained_run / "train_summary.json").read_text())["last_scalars"]
+    assert fixed["loss/learning_rate"] == pytest.approx(3e-4)
+    # Any update moves the policy by far more than a KL of 1e-9, so each of the 2 x 4 SGD steps per update
+    # divides the rate by 1.5 (down to brax's floor of 1e-5).
+    logdir = tmp_path / "kl"
+    assert train.main(["--task", fake_env.FAKE_TASK, "--num-envs", "8", "--num-timesteps", "2048",
+                       "--image-size", "16", "--logdir", str(logdir), "--no-progress",
+                       *set_args([*TINY_SETTINGS, "num_evals=2", "desired_kl=1e-9"])]) == 0
+    adaptive = json.loads((logdir / "train_summary.json").read_text())["last_scalars"]
+    assert 1e-5 <= adaptive["loss/learning_rate"] < 3e-4 / 1.5
+
+
 def test_max_minutes_stops_after_the_first_epoch_past_it_and_keeps_its_checkpoint(tmp_path, capsys):
     from bitouch_mjx import train
 

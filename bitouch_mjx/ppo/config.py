@@ -31,6 +31,9 @@ def _base(preset: str) -> dict[str, Any]:
         gae_lambda=0.9,  # original: 0.9
         clipping_epsilon=0.2,  # original: 0.2
         learning_rate=3e-4,  # original: 3e-4
+        # > 0: brax's adaptive learning rate (divided by 1.5 when an SGD step's KL exceeds 2x this, multiplied
+        # when under half, within 1e-5..1e-2); 0: fixed. The original's SB3 ends an update early at KL 0.15.
+        desired_kl=0.0,
         entropy_cost=1e-3,
         max_grad_norm=1.0,
         reward_scaling=1.0,

@@ -153,6 +153,8 @@ def check_config(cfg: ml_collections.ConfigDict) -> None:
     for key in ("learning_rate", "discounting", "gae_lambda", "clipping_epsilon"):
         if not float(cfg[key]) > 0:
             raise ConfigError(f"{key} must be positive, got {cfg[key]}")
+    if not float(cfg.get("desired_kl", 0.0)) >= 0:
+        raise ConfigError(f"desired_kl must not be negative (0: a fixed learning rate), got {cfg.desired_kl}")
 
 
 def planned_env_steps(cfg: ml_collections.ConfigDict) -> int:
@@ -529,6 +531,8 @@ def train(task: str,
         policy_params_fn=policy_params_fn,
         restore_params=restore_params,
     )
+    if float(ppo_cfg.get("desired_kl", 0.0)) > 0:
+        kwargs.update(learning_rate_schedule="ADAPTIVE_KL", desired_kl=float(ppo_cfg.desired_kl))
     start = time.time()
     stopped = False
     try:
