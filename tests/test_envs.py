@@ -405,7 +405,12 @@ def test_randomised_dynamics_are_drawn_per_episode_and_leave_the_other_draws_alo
     keys = jax.random.split(jax.random.PRNGKey(3), 8)
     state, base = jax.jit(jax.vmap(env.reset))(keys), jax.jit(jax.vmap(plain.reset))(keys)
     dyn = state.info["dynamics"]
-    assert sorted(dyn) == ["skin_stiffness", "tip_friction"]  # a (1, 1) range is not drawn
+    assert sorted(dyn) == ["object_mass", "skin_stiffness", "tip_friction"]  # a (1, 1) range is not drawn
+    # the critic sees the scales, in DYNAMICS_RANDOMISED's order, after the plain env's privileged vector
+    priv, n = np.asarray(state.obs["privileged"]), plain.observation_size["privileged"][0]
+    assert env.observation_size["privileged"] == (n + 3,)
+    scales = np.stack([np.asarray(dyn[k]) for k in ("tip_friction", "skin_stiffness", "object_mass")], -1)
+    assert np.allclose(priv[:, n:], scales) and np.allclose(priv[:, :n - 2 * 3], base.obs["privileged"][:, :n - 6])
     for name in dyn:
         lo, hi = ranges[name]
         v = np.asarray(dyn[name])
@@ -413,7 +418,7 @@ def test_randomised_dynamics_are_drawn_per_episode_and_leave_the_other_draws_alo
     mass = np.asarray(state.info["object"].mass)
     ratio = mass / np.asarray(base.info["object"].mass)
     assert np.all((ratio >= 0.5) & (ratio <= 2.0)) and len(np.unique(ratio[:, 0])) == 8
-    assert np.allclose(ratio[:, 0], ratio[:, 1])  # one scale per episode for both cubes
+    assert np.allclose(ratio[:, 0], ratio[:, 1]) and np.allclose(ratio[:, 0], dyn["object_mass"])  # one per episode
     for key in ("perturb_step", "perturb_force", "gap_start"):  # the task's own draws are unchanged
         assert np.array_equal(np.asarray(state.info[key]), np.asarray(base.info[key])), key
     info0 = jax.tree.map(lambda x: x[0], state.info)

@@ -201,6 +201,13 @@ def test_tiny_training_writes_config_checkpoints_and_tensorboard(trained_run):
     ckpt = checkpoint.load(trained_run)
     assert ckpt.step == 4096
     assert set(ckpt.params[0].mean) == {"proprio", "privileged"}  # images are never normalised
+    # The actor ignores 'privileged', so the policy runs on an env whose privileged vector has grown
+    # (randomised scales appended) and acts as it did.
+    policy = jax.jit(ckpt.make_policy(deterministic=True))
+    obs = {"tactile": jnp.full((2, 16, 16), 0.3), "proprio": jnp.arange(6.0) / 6, "privileged": jnp.ones(3)}
+    a0, _ = policy(obs, jax.random.PRNGKey(0))
+    a1, _ = policy(dict(obs, privileged=jnp.ones(5)), jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(a0), np.asarray(a1))
 
 
 def test_evaluate_loads_the_run_and_prints_finite_metrics(trained_run, tmp_path, capsys):

@@ -204,7 +204,7 @@ class BiTouchEnv(Env):
         rng, k_obj, k_task = jax.random.split(rng, 3)
         obj = self.sample_objects(k_obj)
         if "object_mass" in dyn:
-            obj = dataclasses.replace(obj, mass=obj.mass * dyn.pop("object_mass"))
+            obj = dataclasses.replace(obj, mass=obj.mass * dyn["object_mass"])  # kept in dyn for the critic
         poses, target, task_info = self.reset_task(k_task, obj)
         model = self._model(dict(object=obj, dynamics=dyn))
         data = (mjx.make_data(self.mj_model, impl="warp", naconmax=self.config.warp_naconmax,
@@ -335,7 +335,8 @@ class BiTouchEnv(Env):
         s = self.config.image_size
         if self._renderer is None:
             return jnp.zeros((2, s, s), jnp.float32)
-        rng = info["rng"] if self._renderer.config.randomised else None
+        # Derived, not info["rng"] itself: the next step splits that key, and a key should be split or used.
+        rng = jax.random.fold_in(info["rng"], 0x1A) if self._renderer.config.randomised else None
         return self._renderer(data, rng=rng, geom_size=info["object"].size)
 
     def _obs(self, data, info, tcp):
@@ -347,8 +348,11 @@ class BiTouchEnv(Env):
         obj_feats = jnp.concatenate([objs[:, :3], jnp.cos(oyaw)[:, None], jnp.sin(oyaw)[:, None]], -1)
         stiffness = self.config.skin_stiffness_npm * info["dynamics"].get("skin_stiffness", 1.0)  # the episode's
         force = self.core_deflection(data) * stiffness  # N, spring force per axis
+        # The critic also sees the episode's randomised scales (asymmetric actor-critic for domain
+        # randomisation); none are appended when nothing is randomised, so such runs keep their sizes.
+        scales = [info["dynamics"][name][None] for name in self._randomised]
         privileged = jnp.concatenate([obj_feats.reshape(-1), force.reshape(-1), self.privileged_goal(info),
-                                      info["object"].size.reshape(-1)]).astype(jnp.float32)
+                                      info["object"].size.reshape(-1), *scales]).astype(jnp.float32)
         return {"tactile": self.tactile(data, info), "proprio": proprio, "privileged": privileged}
 
     def privileged_goal(self, info):

@@ -224,6 +224,9 @@ def make_ppo_networks(
     dummy = {k: jnp.zeros((1,) + tuple(s), jnp.float32) for k, s in sizes.items()}
 
     def policy_apply(processor_params, policy_params, obs):
+        # The actor never sees 'privileged': dropped before normalising, so a policy also runs on an env
+        # whose privileged vector differs from its training's (e.g. evaluated with randomisation on).
+        obs = {k: v for k, v in obs.items() if k != PRIVILEGED_KEY}
         return actor.apply(policy_params, _preprocess(obs, processor_params, preprocess_observations_fn))
 
     def value_apply(processor_params, value_params, obs):
