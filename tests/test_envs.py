@@ -410,7 +410,7 @@ def test_randomised_dynamics_are_drawn_per_episode_and_leave_the_other_draws_alo
     priv, n = np.asarray(state.obs["privileged"]), plain.observation_size["privileged"][0]
     assert env.observation_size["privileged"] == (n + 3,)
     scales = np.stack([np.asarray(dyn[k]) for k in ("tip_friction", "skin_stiffness", "object_mass")], -1)
-    assert np.allclose(priv[:, n:], scales) and np.allclose(priv[:, :n - 2 * 3], base.obs["privileged"][:, :n - 6])
+    assert np.allclose(priv[:, n:], scales) and np.allclose(priv[:, :n], base.obs["privileged"])
     for name in dyn:
         lo, hi = ranges[name]
         v = np.asarray(dyn[name])
