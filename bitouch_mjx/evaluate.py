@@ -3,9 +3,11 @@
     python -m bitouch_mjx.evaluate --checkpoint runs/bi_push-...            # a run's latest checkpoint
     python -m bitouch_mjx.evaluate --checkpoint runs/x/checkpoints/000000409600 --episodes 20 \
         --json out.json --video out.mp4                                     # or .gif
+    python -m bitouch_mjx.evaluate --checkpoint policies/bi_lift --nominal  # without its randomisation
 
-The environment is rebuilt from the checkpoint's config (its env overrides; --set KEY=VALUE changes env
-keys for the evaluation). Episodes default to the env's `eval_episodes` (the paper's protocol) or 10.
+The environment is rebuilt from the checkpoint's config (its env overrides, less its domain randomisation
+with --nominal; --set KEY=VALUE changes env keys for the evaluation). Episodes default to the env's
+`eval_episodes` (the paper's protocol) or 10.
 """
 from __future__ import annotations
 
@@ -30,6 +32,8 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--seed", type=cli.non_negative_int, default=1000, help="seed of the first episode's reset")
     p.add_argument("--video", type=Path, help="write episode 0 as a video: both arms and the two tactile images (.mp4 or .gif)")
     p.add_argument("--json", dest="json_path", type=Path, help="also write the results as JSON here")
+    p.add_argument("--nominal", action="store_true",
+                   help="without the training run's randomisation (dynamics and images); --set still applies")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
                    help="env config key for the evaluation; repeatable")
     return p
@@ -51,8 +55,11 @@ def main(argv: list[str] | None = None) -> int:
         task = ckpt.config["task"]
         if task not in registry.task_names():
             raise cli.UsageError(f"the checkpoint's task {task!r} is not available here")
-        # The training run's overrides, then --set.
-        overrides = cli.env_overrides(task, args.settings, ckpt.config.get("env_overrides", {}))
+        # The training run's overrides (less its randomisation with --nominal), then --set.
+        base = dict(ckpt.config.get("env_overrides", {}))
+        if args.nominal:
+            base.pop("randomise", None)
+        overrides = cli.env_overrides(task, args.settings, base)
         try:
             env = registry.make(task, **overrides)
         except (ValueError, KeyError, TypeError) as e:
@@ -78,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                                       record=args.video is not None)
     results = runner.run(ckpt.params, seed=args.seed)
     data = evaluation.results_json(task, results, extra=dict(checkpoint=str(ckpt.path), step=ckpt.step,
-                                                             seed=args.seed))
+                                                             seed=args.seed, env_overrides=overrides))
     finite = all(np.all(np.isfinite(v)) for v in results.metrics.values())
     print(evaluation.markdown_table(task, results, metric_names))
     print()

@@ -67,6 +67,16 @@ def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
     assert kept["env_config"]["gum_line"] == "objects" and kept["resumed_from"] is None
     data = check_evaluation(logdir, "bi_gather", tmp_path, capsys)
     assert data["step"] == 3072
+    assert data["env_overrides"]["randomise"]["table_friction"] == [0.5, 1.5]
+    # --nominal drops the run's randomisation and keeps its other overrides; --set still applies after it
+    out = tmp_path / "nominal.json"
+    assert evaluate.main(["--checkpoint", str(logdir), "--episodes", "1", "--nominal", "--json", str(out),
+                          "--set", "randomise.object_mass=0.9,1.1"]) == 0
+    nominal = json.loads(out.read_text())["env_overrides"]
+    assert nominal["gum_line"] == "tcps" and nominal["image_size"] == 8
+    assert nominal["randomise"]["object_mass"] == [0.9, 1.1]
+    assert nominal["randomise"].get("table_friction", [1.0, 1.0]) == [1.0, 1.0]
+    assert nominal["randomise"].get("image_noise", 0.0) == 0.0
 
 
 def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_path, monkeypatch):
