@@ -12,6 +12,8 @@ this large even for equivalent models) and how many worlds went non-finite. Vari
   fused_no_arm_lim  both
   iter1      1 Newton iteration, 1 line-search iteration (the solver's floor)
   cg         the CG solver instead of Newton
+  elliptic   elliptic friction cones instead of pyramidal (3 rows per condim-3 contact, not 4: 44 -> 37
+             rows on bi_reorient; the Newton step then also carries the cones' Hessian terms)
   iter5      5 Newton iterations instead of 10
   ls3        3 line-search iterations instead of 6
   tol1e-6    solver tolerance 1e-6 instead of 1e-8 (Newton stops earlier once every world has converged)
@@ -67,6 +69,7 @@ def variants(cfg: scene.SceneConfig) -> dict:
         "fused_no_arm_lim": built(fuse=True, arm_limits=False),
         "iter1": opt(built(), iterations=1, ls_iterations=1),
         "cg": opt(built(), solver=mujoco.mjtSolver.mjSOL_CG),
+        "elliptic": opt(built(), cone=mujoco.mjtCone.mjCONE_ELLIPTIC),
         "iter5": opt(built(), iterations=5),
         "ls3": opt(built(), ls_iterations=3),
         "tol1e-6": opt(built(), tolerance=1e-6),
