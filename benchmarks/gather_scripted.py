@@ -1,7 +1,7 @@
 """Can bi_gather be solved in an episode? A scripted policy with the true state (a benchmark, not a test):
 each sensor pushes at full speed and turns (at up to the yaw-rate limit) to head for the other cube.
 
-    python benchmarks/gather_scripted.py --episodes 20 --gain 0.5 --set perturbation_count=0,0
+    python benchmarks/gather_scripted.py --episodes 20 --gain 0.5 --set eval_perturbation_count=0,0
 
 `--action` tries other action spaces than the task's (forward speed and turn, `steer`): `lateral` adds a
 sideways speed (TCP-frame x, y and turn; speed at most the task's limit), which pushes along the line
@@ -74,8 +74,9 @@ def main():
             forward, side = jnp.full_like(rz, 0.004 / cfg.max_speed_mps), tcp_frame(sideways)[1]
         return jnp.stack([forward, jnp.clip(side, -1.0, 1.0), rz], -1).reshape(args.episodes, -1)
 
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-    state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes))
+    # evaluate's episodes: the same starts, and the perturbation counts in turn (the paper's protocol)
+    reset, step = jax.jit(jax.vmap(env.eval_reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(args.seed), args.episodes), jnp.arange(args.episodes))
     gap = np.asarray(state.info["gap_start"]) * 1000  # the cubes' start distance, mm
     first = np.full(args.episodes, -1)
     for t in range(env.config.episode_length):
@@ -93,6 +94,9 @@ def main():
         k = (gap >= lo) & (gap < hi)
         if k.any():
             print(f"  {lo}-{hi} mm: {(first[k] > 0).sum()}/{k.sum()}")
+    counts = np.asarray(state.info["perturb_count"])
+    print("by scheduled perturbations: " + ", ".join(
+        f"{n}: {(first[counts == n] > 0).sum()}/{(counts == n).sum()}" for n in np.unique(counts)))
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 # next training starts at once); then what is small enough to come back is packed as $OUT/runs.tgz.
 #   BUDGET_S=570 bash benchmarks/gpu_session.sh 'NAME TASK MINUTES EPISODES [train flags...]' ...
 # EPISODES 0: no evaluation (e.g. a curriculum's first stage). Flags with --resume continue run NAME.
-# EVAL_FLAGS_<NAME>, if set, is added to that run's evaluate command (e.g. "--set perturbation_count=1,6").
+# EVAL_FLAGS_<NAME>, if set, is added to that run's evaluate command (e.g. "--nominal").
 # Everything is fitted into BUDGET_S seconds (a device call's limit is 600): a training gets at most what is
 # left less a reserve for its evaluation and the packing; a hard timeout backs each step up.
 set -u

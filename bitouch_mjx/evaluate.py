@@ -85,10 +85,15 @@ def main(argv: list[str] | None = None) -> int:
                                       make_policy=ppo_networks.make_inference_fn(ckpt.networks),
                                       record=args.video is not None)
     results = runner.run(ckpt.params, seed=args.seed)
+    groups = getattr(env, "eval_groups", None)
     data = evaluation.results_json(task, results, extra=dict(checkpoint=str(ckpt.path), step=ckpt.step,
-                                                             seed=args.seed, env_overrides=overrides))
+                                                             seed=args.seed, env_overrides=overrides),
+                                   groups=groups)
     finite = all(np.all(np.isfinite(v)) for v in results.metrics.values())
     print(evaluation.markdown_table(task, results, metric_names))
+    if groups:
+        print()
+        print(evaluation.group_table(task, results, *groups))
     print()
     print(json.dumps({k: v for k, v in data.items()}, indent=2, sort_keys=True))
     if args.json_path is not None:

@@ -363,7 +363,7 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
     d = jax.tree.map(lambda x: x[0], state.pipeline_state)
     force = 5.0
     info = dict(info, t=jnp.asarray(0, jnp.int32), perturb_step=info["perturb_step"].at[0].set(0),
-                perturb_force=info["perturb_force"].at[0].set(force), perturb_dir=info["perturb_dir"].at[0].set(np.pi / 2),
+                perturb_count=jnp.asarray(1, jnp.int32), perturb_force=info["perturb_force"].at[0].set(force), perturb_dir=info["perturb_dir"].at[0].set(np.pi / 2),
                 perturb_obj=info["perturb_obj"].at[0].set(1))
     d, info = env.perturb(d, info)
     model = env._model(info)
@@ -373,6 +373,35 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
     expected = force * env.config.perturbation_duration_s / env.config.cube_mass_kg  # F Δt / m along +y
     assert dv == pytest.approx(expected, rel=0.10)
     assert float(info["perturbations"]) == 1.0
+
+
+def test_bi_gather_evaluation_schedules_each_perturbation_count_in_turn():
+    """The paper's Table III protocol: episode i gets count 1 + i mod 6; training keeps its drawn count, and
+    only the first perturb_count of the drawn slots ever push."""
+    env = envs.make("bi_gather", image_size=32)
+    assert env.eval_episodes == 30  # 5 tests per count, 1 to 6
+    keys = jax.random.split(jax.random.PRNGKey(3), 14)
+    plain = jax.vmap(env.reset)(keys)
+    ev = jax.vmap(env.eval_reset)(keys, jnp.arange(14))
+    np.testing.assert_array_equal(np.asarray(ev.info["perturb_count"]), 1 + np.arange(14) % 6)
+    for key in ("perturb_step", "perturb_force", "gap_start"):  # the same episodes otherwise
+        np.testing.assert_array_equal(np.asarray(ev.info[key]), np.asarray(plain.info[key]))
+    drawn = np.asarray(plain.info["perturb_count"])
+    assert drawn.min() >= 0 and drawn.max() <= 6
+    # Which slots push: step each scheduled time and count the pushes an episode gets.
+    i = 4  # count 5 in evaluation
+    info = jax.tree.map(lambda x: x[i], ev.info)
+    d = jax.tree.map(lambda x: x[i], ev.pipeline_state)
+    perturb = jax.jit(env.perturb)
+    pushes = 0
+    for t in sorted(set(np.asarray(info["perturb_step"]).tolist())):
+        d2, info2 = perturb(d, dict(info, t=jnp.asarray(t, jnp.int32)))
+        pushes += int(info2["perturbations"] - info["perturbations"])
+        assert (np.abs(np.asarray(d2.xfrc_applied)).sum() > 0) == bool(info2["perturbations"] > info["perturbations"])
+    steps = np.asarray(info["perturb_step"])
+    assert pushes == len(set(steps[:5].tolist()))  # the first five slots (a shared step pushes once)
+    with pytest.raises(ValueError, match="eval_perturbation_count"):
+        envs.make("bi_gather", eval_perturbation_count=(3, 2))
 
 
 def test_table_friction_randomisation_scales_a_sliding_cubes_deceleration():

@@ -409,3 +409,21 @@ def test_max_minutes_must_be_positive():
     with pytest.raises(SystemExit) as e:
         train.main(["--task", fake_env.FAKE_TASK, "--max-minutes", "0"])
     assert e.value.code == 2
+
+
+def test_group_table_gives_successes_per_perturbation_count():
+    from bitouch_mjx.ppo import evaluation
+
+    counts = np.array([1, 2, 3, 1, 2, 3, 1], np.float32)
+    success = np.array([1, 1, 0, 1, 0, 0, 0], np.float32)
+    steps = np.array([10, 20, 0, 30, 0, 0, 0], np.float32)
+    res = evaluation.EpisodeResults(metrics=dict(success=success, scheduled_perturbations=counts, steps=steps),
+                                    episode_reward=np.zeros(7), episode_length=np.full(7, 300))
+    g = evaluation.grouped(res, "scheduled_perturbations", "success")
+    assert list(g) == ["1", "2", "3"] and [v["n"] for v in g.values()] == [3, 2, 2]
+    assert g["1"]["mean"] == pytest.approx(2 / 3) and g["3"]["mean"] == 0.0
+    table = evaluation.group_table("bi_gather", res, "scheduled_perturbations", "success")
+    assert table.splitlines()[-1] == "| 7 episodes | 2/3 | 1/2 | 0/2 |"
+    assert "(n=3)" in evaluation.group_table("t", res, "scheduled_perturbations", "steps")  # not 0/1: mean ± std
+    data = evaluation.results_json("bi_gather", res, groups=("scheduled_perturbations", "success"))
+    assert data["groups"]["success_by_scheduled_perturbations"]["2"] == dict(mean=0.5, std=0.5, n=2)

@@ -68,6 +68,9 @@ def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
     data = check_evaluation(logdir, "bi_gather", tmp_path, capsys)
     assert data["step"] == 3072
     assert data["env_overrides"]["randomise"]["table_friction"] == [0.5, 1.5]
+    # the paper's protocol: the two episodes are scheduled 1 and 2 perturbations, and grouped so
+    assert data["metrics"]["scheduled_perturbations"]["values"] == [1.0, 2.0]
+    assert sorted(data["groups"]["success_by_scheduled_perturbations"]) == ["1", "2"]
     # --nominal drops the run's randomisation and keeps its other overrides; --set still applies after it
     out = tmp_path / "nominal.json"
     assert evaluate.main(["--checkpoint", str(logdir), "--episodes", "1", "--nominal", "--json", str(out),

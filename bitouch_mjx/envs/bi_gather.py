@@ -26,7 +26,11 @@ def default_config() -> ml_collections.ConfigDict:
     # rebuilds its line through the objects for its first N episodes (wrappers' info['episodes_done']).
     # Counted from the start of each run (a resumed run counts again); evaluation has no counter, uses gum_line.
     c.gum_objects_episodes = 0
-    c.perturbation_count = (0, 6)  # per episode, drawn uniformly (inclusive)
+    c.perturbation_count = (0, 6)  # per training episode, drawn uniformly (inclusive)
+    # Evaluation follows the paper's Table III: each count of this range in turn (episode i gets
+    # lo + i mod (hi - lo + 1)), eval_tests_per_count episodes each (the paper ran 5 per count, 1 to 6).
+    c.eval_perturbation_count = (1, 6)
+    c.eval_tests_per_count = 5
     c.perturbation_force_n = (1.0, 5.0)  # paper: U(1, 5) N on an object's centre
     c.perturbation_duration_s = c.sim_dt  # one physics step, as PyBullet applies an external force
     c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
@@ -91,14 +95,38 @@ class BiGather(BiTouchEnv):
     task = "bi_gather"
     # start_distance_mm: a 300-step episode cannot gather cubes that start much more than 390 mm apart (both
     # sensors at full speed close the gap by 1 mm a step), so a table row is read against it.
-    eval_metrics = ("success", "steps_to_success", "perturbations", "start_distance_mm")
+    eval_metrics = ("success", "steps_to_success", "perturbations", "scheduled_perturbations",
+                    "start_distance_mm")
+    eval_groups = ("scheduled_perturbations", "success")  # Table III: success by perturbation count
 
     def __init__(self, config: ml_collections.ConfigDict):
         if config.gum_line not in ("objects", "tcps"):
             raise ValueError(f"gum_line must be objects or tcps, got {config.gum_line!r}")
         if config.gum_objects_episodes < 0:
             raise ValueError(f"gum_objects_episodes must not be negative, got {config.gum_objects_episodes}")
+        for key in ("perturbation_count", "eval_perturbation_count"):
+            lo, hi = config[key]
+            if not 0 <= lo <= hi:
+                raise ValueError(f"{key} must be two counts 0 <= low <= high, got {tuple(config[key])}")
+        if config.eval_tests_per_count < 1:
+            raise ValueError(f"eval_tests_per_count must be positive, got {config.eval_tests_per_count}")
         super().__init__(config)
+
+    @property
+    def _max_perturbations(self) -> int:
+        return max(self.config.perturbation_count[1], self.config.eval_perturbation_count[1], 1)
+
+    @property
+    def eval_episodes(self) -> int:
+        lo, hi = self.config.eval_perturbation_count
+        return (hi - lo + 1) * self.config.eval_tests_per_count
+
+    def eval_reset(self, rng, episode_index):
+        """reset(rng) with the episode's perturbation count set by the paper's protocol instead of drawn."""
+        lo, hi = self.config.eval_perturbation_count
+        state = self.reset(rng)
+        count = (lo + episode_index % (hi - lo + 1)).astype(jnp.int32)
+        return state.replace(info=dict(state.info, perturb_count=count))
 
     def scene_objects(self):
         c = self.config
@@ -121,18 +149,18 @@ class BiGather(BiTouchEnv):
         # Each sensor starts just behind its cube's outer face, pointing at the other cube along x.
         tcp_x = p_o[:, 0] + sign * (obj.size[:, 0] + 0.003)
         target = rest.at[:, 0].set(tcp_x).at[:, 1].set(p_o[:, 1])
-        n_max = c.perturbation_count[1]
+        n = self._max_perturbations
+        # Slots beyond perturb_count stay unused (perturb); eval_reset sets the count, not the draws.
         count = jax.random.randint(k_n, (), c.perturbation_count[0], c.perturbation_count[1] + 1)
-        steps = jax.random.randint(k_t, (max(n_max, 1),), 1, c.episode_length)
-        steps = jnp.where(jnp.arange(max(n_max, 1)) < count, steps, -1)
-        force = jax.random.uniform(k_f, (max(n_max, 1),), minval=c.perturbation_force_n[0],
-                                   maxval=c.perturbation_force_n[1])
-        direction = jax.random.uniform(k_dir, (max(n_max, 1),), minval=-jnp.pi, maxval=jnp.pi)
-        which = jax.random.randint(k_obj, (max(n_max, 1),), 0, 2)
+        steps = jax.random.randint(k_t, (n,), 1, c.episode_length)
+        force = jax.random.uniform(k_f, (n,), minval=c.perturbation_force_n[0], maxval=c.perturbation_force_n[1])
+        direction = jax.random.uniform(k_dir, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        which = jax.random.randint(k_obj, (n,), 0, 2)
         line = self._line(p_o, rest[:, :2].at[:, 0].set(tcp_x).at[:, 1].set(p_o[:, 1]))
         gap = jnp.linalg.norm(p_o[0] - p_o[1])
         info = dict(t=jnp.zeros((), jnp.int32), gum=gum_points(line[0], line[1], c.gum_points),
-                    perturb_step=steps, perturb_force=force, perturb_dir=direction, perturb_obj=which,
+                    perturb_step=steps, perturb_count=count, perturb_force=force, perturb_dir=direction,
+                    perturb_obj=which,
                     perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0),
                     gap_prev=gap, gap_start=gap)
         return pose, target, info
@@ -153,7 +181,8 @@ class BiGather(BiTouchEnv):
 
     # A force acts on one cube for perturbation_duration_s at the sampled steps.
     def perturb(self, data, info):
-        active = info["perturb_step"] == info["t"]
+        slots = jnp.arange(info["perturb_step"].shape[0])
+        active = (info["perturb_step"] == info["t"]) & (slots < info["perturb_count"])
         force = jnp.sum(jnp.where(active, info["perturb_force"], 0.0))
         ang = jnp.sum(jnp.where(active, info["perturb_dir"], 0.0))
         obj = jnp.sum(jnp.where(active, info["perturb_obj"], 0))
@@ -199,6 +228,8 @@ class BiGather(BiTouchEnv):
         metrics = dict(terms, **gum_terms, progress=progress)
         metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
                        steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
-                       perturbations=info["perturbations"], line_angle_deg=jnp.rad2deg(wrap_angle(th_c)),
+                       perturbations=info["perturbations"],
+                       scheduled_perturbations=info["perturb_count"].astype(jnp.float32),
+                       line_angle_deg=jnp.rad2deg(wrap_angle(th_c)),
                        start_distance_mm=info["gap_start"] * 1000.0)
         return reward, done, metrics, info

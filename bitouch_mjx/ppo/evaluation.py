@@ -6,9 +6,10 @@ value for an episode is its value at the episode's last step (the envs keep task
 values: latched success, mean trajectory error so far, ...). Reported: mean ± std over the episodes.
 
 Optional env hooks: `eval_metrics` (names of the table row; default: every metric), `eval_episodes`
-(default N), `eval_reset(rng, episode_index)` (the paper's per-episode protocol, e.g. half linear and half
-sinusoidal goal paths; default: reset(rng)), `render(states) -> frames` for the video (else MuJoCo's
-renderer through `to_mujoco(state) -> (MjModel, MjData)`).
+(default N), `eval_reset(rng, episode_index)` (the paper's per-episode protocol, e.g. bi_gather's perturbation
+counts in turn; default: reset(rng)), `eval_groups = (BY, METRIC)` (a second table: METRIC per value of the
+metric BY, as the paper's Table III gives success per perturbation count), `render(states) -> frames` for
+the video (else MuJoCo's renderer through `to_mujoco(state) -> (MjModel, MjData)`).
 """
 from __future__ import annotations
 
@@ -158,17 +159,43 @@ def markdown_table(task: str, results: EpisodeResults, metric_names: Sequence[st
     return "\n".join([header, rule, row])
 
 
-def results_json(task: str, results: EpisodeResults, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def _group_key(value: float) -> str:
+    return f"{value:g}"
+
+
+def grouped(results: EpisodeResults, by: str, metric: str) -> dict[str, dict[str, float]]:
+    """metric's mean ± std and episode count for each value of the metric `by`, in increasing order."""
+    keys, values = np.asarray(results.metrics[by], np.float64), np.asarray(results.metrics[metric], np.float64)
+    return {_group_key(k): dict(_mean_std(values[keys == k]), n=int(np.sum(keys == k))) for k in np.unique(keys)}
+
+
+def group_table(task: str, results: EpisodeResults, by: str, metric: str) -> str:
+    """One row: metric per value of `by` (a 0/1 metric as successes/episodes, else mean ± std)."""
+    groups = grouped(results, by, metric)
+    binary = bool(np.all(np.isin(results.metrics[metric], (0.0, 1.0))))
+    cells = [f"{round(g['mean'] * g['n'])}/{g['n']}" if binary else f"{_fmt(g)} (n={g['n']})"
+             for g in groups.values()]
+    header = f"| {task}: {metric} by {by} | " + " | ".join(groups) + " |"
+    return "\n".join([header, "|" + "---|" * (len(groups) + 1), f"| {results.num_episodes} episodes | "
+                      + " | ".join(cells) + " |"])
+
+
+def results_json(task: str, results: EpisodeResults, extra: dict[str, Any] | None = None,
+                 groups: Sequence[str] | None = None) -> dict[str, Any]:
+    """groups: (BY, METRIC) adds METRIC per value of BY under "groups"."""
     summary = results.summary()
-    return {
+    out = {
         "task": task,
         "episodes": results.num_episodes,
         "metrics": {k: dict(summary[k], values=np.asarray(v, np.float64).tolist())
                     for k, v in results.metrics.items()},
         "episode_reward": dict(summary["episode_reward"], values=results.episode_reward.astype(float).tolist()),
         "episode_length": dict(summary["episode_length"], values=results.episode_length.astype(int).tolist()),
-        **(extra or {}),
     }
+    if groups:
+        by, metric = groups
+        out["groups"] = {f"{metric}_by_{by}": grouped(results, by, metric)}
+    return {**out, **(extra or {})}
 
 
 # --- video ------------------------------------------------------------------------------------------
