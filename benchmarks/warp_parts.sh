@@ -3,17 +3,23 @@
 # it travels as two parts under build/ (git-ignored), carried by two calls. Less the CPU kernel compiler,
 # examples and tests, xz -9e: 79 MB. Run here (needs pip's index); the device unpacks the parts with
 #   cat build/warp0/*.part00 build/warp1/*.part01 | xz -dc | tar -x -C .warp_site --no-same-owner
-set -eu
+set -euo pipefail
+cd "$(dirname "$0")/.."
 version=${WARP_VERSION:-1.18.0}  # what mujoco-mjx 3.17 pins
+name="warp-$version-min.tar.xz"
+py=${PYTHON:-$PWD/.venv/bin/python}
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-"${PYTHON:-.venv/bin/python}" -m pip download -q "warp-lang==$version" --python-version 3.12 \
+"$py" -m pip download -q "warp-lang==$version" --python-version 3.12 \
   --platform manylinux_2_28_x86_64 --only-binary=:all: --no-deps -d "$tmp"
-mkdir "$tmp/x" && (cd "$tmp/x" && python3 -m zipfile -e "$tmp"/warp_lang-*.whl . \
+mkdir "$tmp/x"
+(cd "$tmp/x" && "$py" -m zipfile -e "$tmp"/warp_lang-*.whl . \
   && rm -rf warp/bin/warp-clang.so warp/examples warp/tests)
-tar -C "$tmp/x" -c . | xz -9e -T2 > "$tmp/warp_min.tar.xz"
-split -b 40000000 -d -a 2 "$tmp/warp_min.tar.xz" "$tmp/warp118_min.tar.xz.part"
+tar -C "$tmp/x" -c . | xz -9e -T2 > "$tmp/$name"
+split -b 40000000 -d -a 2 "$tmp/$name" "$tmp/$name.part"
+if [ -e "$tmp/$name.part02" ]; then echo "warp_parts.sh: more than two parts" >&2; exit 1; fi
+rm -rf build/warp0 build/warp1
 mkdir -p build/warp0 build/warp1
-mv "$tmp/warp118_min.tar.xz.part00" build/warp0/ && mv "$tmp/warp118_min.tar.xz.part01" build/warp1/
-test ! -e "$tmp/warp118_min.tar.xz.part02" || { echo "warp_parts.sh: more than two parts" >&2; exit 1; }
+mv "$tmp/$name.part00" build/warp0/
+mv "$tmp/$name.part01" build/warp1/
 ls -l build/warp0 build/warp1

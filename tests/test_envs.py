@@ -398,10 +398,20 @@ def test_bi_gather_evaluation_schedules_each_perturbation_count_in_turn():
         d2, info2 = perturb(d, dict(info, t=jnp.asarray(t, jnp.int32)))
         pushes += int(info2["perturbations"] - info["perturbations"])
         assert (np.abs(np.asarray(d2.xfrc_applied)).sum() > 0) == bool(info2["perturbations"] > info["perturbations"])
-    steps = np.asarray(info["perturb_step"])
-    assert pushes == len(set(steps[:5].tolist()))  # the first five slots (a shared step pushes once)
-    with pytest.raises(ValueError, match="eval_perturbation_count"):
-        envs.make("bi_gather", eval_perturbation_count=(3, 2))
+    assert pushes == 5  # the first five slots, and no other
+    # Two slots on one step push their own cubes: 2 N along +x on cube 1, 3 N along +y on cube 2.
+    two = dict(info, t=jnp.asarray(7, jnp.int32), perturb_step=info["perturb_step"].at[:2].set(7),
+               perturb_force=info["perturb_force"].at[:2].set(jnp.array([2.0, 3.0])),
+               perturb_dir=info["perturb_dir"].at[:2].set(jnp.array([0.0, np.pi / 2])),
+               perturb_obj=info["perturb_obj"].at[:2].set(jnp.array([0, 1])))
+    d2, info2 = perturb(d, two)
+    xfrc = np.asarray(d2.xfrc_applied)
+    np.testing.assert_allclose(xfrc[env._obj_bodies[0], :3], [2.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(xfrc[env._obj_bodies[1], :3], [0.0, 3.0, 0.0], atol=1e-6)
+    assert float(info2["perturbations"] - info["perturbations"]) == 2.0
+    for bad in ((3, 2), (1, 2, 3)):
+        with pytest.raises(ValueError, match="eval_perturbation_count"):
+            envs.make("bi_gather", eval_perturbation_count=bad)
 
 
 def test_table_friction_randomisation_scales_a_sliding_cubes_deceleration():

@@ -105,6 +105,8 @@ class BiGather(BiTouchEnv):
         if config.gum_objects_episodes < 0:
             raise ValueError(f"gum_objects_episodes must not be negative, got {config.gum_objects_episodes}")
         for key in ("perturbation_count", "eval_perturbation_count"):
+            if len(config[key]) != 2:
+                raise ValueError(f"{key} must be two counts low,high, got {config[key]!r}")
             lo, hi = config[key]
             if not 0 <= lo <= hi:
                 raise ValueError(f"{key} must be two counts 0 <= low <= high, got {tuple(config[key])}")
@@ -125,7 +127,7 @@ class BiGather(BiTouchEnv):
         """reset(rng) with the episode's perturbation count set by the paper's protocol instead of drawn."""
         lo, hi = self.config.eval_perturbation_count
         state = self.reset(rng)
-        count = (lo + episode_index % (hi - lo + 1)).astype(jnp.int32)
+        count = jnp.asarray(lo + episode_index % (hi - lo + 1), jnp.int32)
         return state.replace(info=dict(state.info, perturb_count=count))
 
     def scene_objects(self):
@@ -179,17 +181,17 @@ class BiGather(BiTouchEnv):
         # under the tcps line source; with the objects source they are the training-time privilege.
         return jnp.concatenate([info["gum"][0], info["gum"][-1]])
 
-    # A force acts on one cube for perturbation_duration_s at the sampled steps.
+    # A force acts on one cube for perturbation_duration_s at each sampled step. Slots that fall on the same
+    # step each push their own cube (their forces add), and each counts as a perturbation.
     def perturb(self, data, info):
         slots = jnp.arange(info["perturb_step"].shape[0])
         active = (info["perturb_step"] == info["t"]) & (slots < info["perturb_count"])
-        force = jnp.sum(jnp.where(active, info["perturb_force"], 0.0))
-        ang = jnp.sum(jnp.where(active, info["perturb_dir"], 0.0))
-        obj = jnp.sum(jnp.where(active, info["perturb_obj"], 0))
-        f = jnp.array([jnp.cos(ang), jnp.sin(ang), 0.0]) * force
-        xfrc = jnp.zeros_like(data.xfrc_applied)
-        xfrc = xfrc.at[jnp.asarray(self._obj_bodies)[obj], :3].set(f)
-        info = dict(info, perturbations=info["perturbations"] + jnp.any(active))
+        ang = info["perturb_dir"]
+        f = jnp.stack([jnp.cos(ang), jnp.sin(ang), jnp.zeros_like(ang)], -1) * jnp.where(
+            active, info["perturb_force"], 0.0)[:, None]
+        body = jnp.asarray(self._obj_bodies)[info["perturb_obj"]]
+        xfrc = jnp.zeros_like(data.xfrc_applied).at[body, :3].add(f)
+        info = dict(info, perturbations=info["perturbations"] + jnp.sum(active))
         return data.replace(xfrc_applied=xfrc), info
 
     @property

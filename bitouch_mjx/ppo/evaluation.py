@@ -166,7 +166,8 @@ def _group_key(value: float) -> str:
 def grouped(results: EpisodeResults, by: str, metric: str) -> dict[str, dict[str, float]]:
     """metric's mean ± std and episode count for each value of the metric `by`, in increasing order."""
     keys, values = np.asarray(results.metrics[by], np.float64), np.asarray(results.metrics[metric], np.float64)
-    return {_group_key(k): dict(_mean_std(values[keys == k]), n=int(np.sum(keys == k))) for k in np.unique(keys)}
+    return {_group_key(k): dict(_mean_std(values[keys == k]), n=int(np.sum(keys == k)))
+            for k in np.unique(keys[np.isfinite(keys)])}
 
 
 def group_table(task: str, results: EpisodeResults, by: str, metric: str) -> str:
