@@ -363,7 +363,8 @@ def test_bi_gather_perturbation_changes_velocity_by_impulse():
     d = jax.tree.map(lambda x: x[0], state.pipeline_state)
     force = 5.0
     info = dict(info, t=jnp.asarray(0, jnp.int32), perturb_step=info["perturb_step"].at[0].set(0),
-                perturb_count=jnp.asarray(1, jnp.int32), perturb_force=info["perturb_force"].at[0].set(force), perturb_dir=info["perturb_dir"].at[0].set(np.pi / 2),
+                perturb_count=jnp.asarray(1, jnp.int32), perturb_force=info["perturb_force"].at[0].set(force),
+                perturb_dir=info["perturb_dir"].at[0].set(np.pi / 2),
                 perturb_obj=info["perturb_obj"].at[0].set(1))
     d, info = env.perturb(d, info)
     model = env._model(info)

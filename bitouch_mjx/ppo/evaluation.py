@@ -159,14 +159,10 @@ def markdown_table(task: str, results: EpisodeResults, metric_names: Sequence[st
     return "\n".join([header, rule, row])
 
 
-def _group_key(value: float) -> str:
-    return f"{value:g}"
-
-
 def grouped(results: EpisodeResults, by: str, metric: str) -> dict[str, dict[str, float]]:
     """metric's mean ± std and episode count for each value of the metric `by`, in increasing order."""
     keys, values = np.asarray(results.metrics[by], np.float64), np.asarray(results.metrics[metric], np.float64)
-    return {_group_key(k): dict(_mean_std(values[keys == k]), n=int(np.sum(keys == k)))
+    return {f"{k:g}": dict(_mean_std(values[keys == k]), n=int(np.sum(keys == k)))
             for k in np.unique(keys[np.isfinite(keys)])}
 
 
