@@ -39,6 +39,13 @@ def build_parser() -> cli.OneLineParser:
     return p
 
 
+def replaced_key_notes(env, set_keys) -> list[str]:
+    """Say which --set keys this evaluation does not read (the env's eval protocol sets them instead)."""
+    return [f"{key} is training's; evaluation uses {eval_key}={env.config[eval_key]} (--set {eval_key}=...)"
+            for key, eval_key in getattr(env, "eval_replaces", {}).items()
+            if key in set_keys and eval_key not in set_keys]
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with cli.quiet_stdout():
@@ -69,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
 
     episodes = args.episodes or int(getattr(env, "eval_episodes", 0) or DEFAULT_EPISODES)
     set_keys = {k.removeprefix("env.") for k, _ in args.settings}
+    for line in replaced_key_notes(env, set_keys):
+        print(f"{PROG}: note: {line}", file=sys.stderr)
     if "warp_naconmax" not in set_keys:
         # The training run's contacts per world (its worlds per device), for one world per episode here.
         worlds = int(ckpt.config["ppo"]["num_envs"]) // max(int(ckpt.config.get("devices", 1)), 1)

@@ -427,3 +427,17 @@ def test_group_table_gives_successes_per_perturbation_count():
     assert "(n=3)" in evaluation.group_table("t", res, "scheduled_perturbations", "steps")  # not 0/1: mean ± std
     data = evaluation.results_json("bi_gather", res, groups=("scheduled_perturbations", "success"))
     assert data["groups"]["success_by_scheduled_perturbations"]["2"] == dict(mean=0.5, std=0.5, n=2)
+
+
+def test_evaluate_notes_a_training_key_that_the_eval_protocol_replaces():
+    import types
+
+    from bitouch_mjx import evaluate
+    from bitouch_mjx.envs import bi_gather
+
+    env = types.SimpleNamespace(config=bi_gather.default_config(), eval_replaces=bi_gather.BiGather.eval_replaces)
+    notes = evaluate.replaced_key_notes(env, {"perturbation_count", "randomise"})
+    assert notes == ["perturbation_count is training's; evaluation uses eval_perturbation_count=(1, 6) "
+                     "(--set eval_perturbation_count=...)"]
+    assert evaluate.replaced_key_notes(env, {"perturbation_count", "eval_perturbation_count"}) == []
+    assert evaluate.replaced_key_notes(types.SimpleNamespace(config={}), {"perturbation_count"}) == []

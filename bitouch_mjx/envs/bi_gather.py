@@ -98,6 +98,7 @@ class BiGather(BiTouchEnv):
     eval_metrics = ("success", "steps_to_success", "perturbations", "scheduled_perturbations",
                     "start_distance_mm")
     eval_groups = ("scheduled_perturbations", "success")  # Table III: success by perturbation count
+    eval_replaces = {"perturbation_count": "eval_perturbation_count"}  # eval_reset sets the count
 
     def __init__(self, config: ml_collections.ConfigDict):
         if config.gum_line not in ("objects", "tcps"):

@@ -8,7 +8,8 @@ values: latched success, mean trajectory error so far, ...). Reported: mean ± s
 Optional env hooks: `eval_metrics` (names of the table row; default: every metric), `eval_episodes`
 (default N), `eval_reset(rng, episode_index)` (the paper's per-episode protocol, e.g. bi_gather's perturbation
 counts in turn; default: reset(rng)), `eval_groups = (BY, METRIC)` (a second table: METRIC per value of the
-metric BY, as the paper's Table III gives success per perturbation count), `render(states) -> frames` for
+metric BY, as the paper's Table III gives success per perturbation count), `eval_replaces = {KEY: EVAL_KEY}`
+(config keys that evaluation reads from EVAL_KEY instead), `render(states) -> frames` for
 the video (else MuJoCo's renderer through `to_mujoco(state) -> (MjModel, MjData)`).
 """
 from __future__ import annotations
