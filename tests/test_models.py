@@ -317,20 +317,18 @@ def test_integrate_clamps_every_axis_to_the_box():
 
 # bi_reorient's servoed arms run in MJX above. The cartesian drive runs bi_push, which does not squeeze its
 # object (bi_gather's cartesian rollout at this seed stays finite and slow but presses only 0.1995 mm, short
-# of the contact bound below, so it would test the seed, not the drive). Under random commands a squeezed
-# light object is thrown (> 1 m/s, more than the skins' stored energy can give it) in 10-25 % of rollouts
-# with either drive at 10 Newton iterations (20 seeds each, 10 ms control steps, lift: servo 5, cartesian 4;
-# reorient: 3 and 2), so one seed's pass says nothing about a drive. bi_lift's servo case here passes by its
-# seed: with these 20 substeps 9 of 20 seeds exceed 0.5 m/s (bi_push and bi_gather: 0 of 20), at its Newton
-# cap of 20 as at 10. In C MuJoCo the line-search cap (6) decides it: at 10 line-search iterations 2 of 20
-# seeds exceed 0.5 m/s, at 50 none. MJX's env, which trains, needs the Newton cap instead: test_envs.py.
-# Kept as a regression check of that seed.
+# of the contact bound below, so it would test the seed, not the drive). Under random commands C MuJoCo's
+# line search decides whether a squeezed light object is thrown: at the scene's 6 line-search iterations
+# bi_lift's servoed arms throw it past 0.5 m/s (up to 15.7 m/s) in 7 of 20 seeds, at 50 in none (fastest
+# 0.095 m/s). So the check runs at 50, where a pass does not depend on the seed. MJX's env, which trains,
+# needs the Newton cap instead: test_envs.py.
 @pytest.mark.parametrize("name,drive", [(n, "servo") for n in LAYOUT_NAMES if n != "bi_reorient"]
                          + [("bi_push", "cartesian")])
 def test_cpu_1000_steps_random_commands_no_nan(name, drive):
     layout, cfg = task_scene(name)
     cfg = dataclasses.replace(cfg, arm_drive=drive)
     model = scene.build_model(cfg)
+    model.opt.ls_iterations = 50
     ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, drive)
     integrate, servo = jax.jit(ctl.integrate), jax.jit(ctl.servo_targets)
     data = rest_data(model, ctl, layout.rest_tcp)
