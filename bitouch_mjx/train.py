@@ -4,6 +4,7 @@
     python -m bitouch_mjx.train --task bi_push --preset full     # the GPU recipe
     python -m bitouch_mjx.train --task bi_lift --num-envs 64 --image-size 64 --set learning_rate=1e-3
     python -m bitouch_mjx.train --logdir runs/x --resume          # continue runs/x from its latest checkpoint
+    python -m bitouch_mjx.train --resume policies/bi_lift         # fine-tune a shipped policy in a new run dir
 
 The run's config.json, tensorboard events and checkpoints go to --logdir (default runs/TASK-DATE-TIME).
 Any PPO config key (see bitouch_mjx/ppo/config.py; nested ones dotted, e.g. network.tactile_feature_size)
@@ -25,7 +26,7 @@ DEFAULT_TASK = "bi_reorient"
 
 def build_parser() -> cli.OneLineParser:
     p = cli.OneLineParser(prog=PROG, description="Train a Bi-Touch task with brax PPO.")
-    p.add_argument("--task", default=DEFAULT_TASK, help=f"task name (default {DEFAULT_TASK})")
+    p.add_argument("--task", help=f"task name (default {DEFAULT_TASK}, or the --resume checkpoint's)")
     p.add_argument("--preset", choices=("cpu", "full"), default=None,
                    help="PPO preset: cpu (default; small, < 10 min on 2 cores) or full (the GPU recipe)")
     p.add_argument("--num-envs", type=cli.positive_int, help="parallel envs (a multiple of the device count)")
@@ -37,7 +38,8 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--image-mode", help="env image_mode (e.g. depth, indentation)")
     p.add_argument("--image-size", type=cli.positive_int, help="tactile image side in pixels")
     p.add_argument("--resume", nargs="?", const=True, default=None, metavar="DIR",
-                   help="continue from DIR (a checkpoint or run dir); without DIR, from --logdir's latest")
+                   help="train --num-timesteps more from DIR (a checkpoint or run dir; without DIR, --logdir's "
+                        "latest); a run dir's checkpoints continue in it, a lone checkpoint's in a new --logdir")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
                    help="any PPO or env config key; repeatable")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -51,10 +53,6 @@ def main(argv: list[str] | None = None) -> int:
     cli.use_compilation_cache()
 
     try:
-        tasks = registry.task_names()
-        if args.task not in tasks:
-            raise cli.UsageError(f"unknown task {args.task!r}; choose from {', '.join(tasks) or '(none registered)'}")
-
         # Resume: where from, and the run dir that new checkpoints go to.
         restore_from = None
         restored_config = None
@@ -67,25 +65,33 @@ def main(argv: list[str] | None = None) -> int:
                 restore_from = Path(args.resume)
             try:
                 ckpt_dir = checkpoint.resolve(restore_from)
+                restored_config = checkpoint.read_config(ckpt_dir)
             except checkpoint.CheckpointError as e:
                 raise cli.UsageError(str(e)) from None
-            if args.logdir is None:
-                args.logdir = ckpt_dir.parent.parent if ckpt_dir.parent.name == checkpoint.CHECKPOINTS_DIR else ckpt_dir
-            restored_config = json.loads((ckpt_dir / checkpoint.CONFIG_NAME).read_text())
+            if args.logdir is None and ckpt_dir.parent.name == checkpoint.CHECKPOINTS_DIR:
+                args.logdir = ckpt_dir.parent.parent  # the run it belongs to; a lone checkpoint starts a new run
+            if args.task is None:
+                args.task = restored_config["task"]
+        args.task = args.task or DEFAULT_TASK
+        tasks = registry.task_names()
+        if args.task not in tasks:
+            raise cli.UsageError(f"unknown task {args.task!r}; choose from {', '.join(tasks) or '(none registered)'}")
 
-        # PPO config: the preset (or the resumed run's), then the flags, then --set.
+        # PPO config: the preset (or the resumed run's), then the flags, then --set. A resumed run keeps
+        # its env (its overrides include its preset's env section), --preset or not; --set changes it.
         if restored_config is not None and args.preset is None:
             import ml_collections
 
             # Keys added since the checkpoint was written take their defaults.
             ppo_cfg = ml_collections.ConfigDict(
                 {**ppo_config_lib.ppo_config(args.task, "cpu").to_dict(), **restored_config["ppo"]})
-            env_overrides = _continue_curriculum(dict(restored_config.get("env_overrides", {})), restored_config)
-            with ppo_cfg.unlocked():
-                ppo_cfg.env = {}  # the resumed run's env overrides already include its preset's
         else:
             ppo_cfg = ppo_config_lib.ppo_config(args.task, args.preset or "cpu")
-            env_overrides = {}
+        env_overrides = {}
+        if restored_config is not None:
+            env_overrides = _continue_curriculum(dict(restored_config.get("env_overrides", {})), restored_config)
+            with ppo_cfg.unlocked():
+                ppo_cfg.env = {}
         for key in ("num_envs", "num_timesteps", "seed", "max_minutes"):
             if getattr(args, key) is not None:
                 ppo_cfg[key] = getattr(args, key)
@@ -101,8 +107,10 @@ def main(argv: list[str] | None = None) -> int:
         env_overrides.update(cli.coerce_env_settings(env_settings, env_default))
 
         logdir = args.logdir or Path("runs") / f"{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
-        if restore_from is None and checkpoint.list_checkpoints(logdir):
-            raise cli.UsageError(f"logdir {logdir} already holds checkpoints; pass --resume or another --logdir")
+        try:
+            checkpoint.check_logdir(logdir, None if restored_config is None else int(restored_config.get("step", 0)))
+        except checkpoint.CheckpointError as e:
+            raise cli.UsageError(str(e)) from None
         # Everything that can be checked before building the env (nothing is written before this passes).
         driver.prepare_run(args.task, ppo_cfg, env_overrides, None)
     except (cli.UsageError, driver.ConfigError) as e:
@@ -136,13 +144,23 @@ def main(argv: list[str] | None = None) -> int:
 def _continue_curriculum(env_overrides: dict, restored_config: dict) -> dict:
     """A resumed run's envs start with no episodes counted, so a per-env curriculum would begin again
     (bi_gather's gum_objects_episodes: object-line episodes first). Take off the episode rounds the
-    checkpoint's envs finished; rounded down, so no env gets fewer object-line episodes than asked."""
+    checkpoint's run trained since it started (its own count already excludes earlier starts' rounds);
+    rounded down, so no env gets fewer object-line episodes than asked."""
     first = int(env_overrides.get("gum_objects_episodes", 0))
     if first <= 0:
         return env_overrides
     length = int(restored_config["env_config"]["episode_length"])
-    rounds = int(restored_config.get("step", 0)) // (int(restored_config["ppo"]["num_envs"]) * length)
+    trained = int(restored_config.get("step", 0)) - _start_step(restored_config)
+    rounds = max(trained, 0) // (int(restored_config["ppo"]["num_envs"]) * length)
     return {**env_overrides, "gum_objects_episodes": max(0, first - rounds)}
+
+
+def _start_step(run_config: dict) -> int:
+    """The step a run started at: recorded since the nineteenth session, else its resumed checkpoint's name."""
+    if "start_step" in run_config:
+        return int(run_config["start_step"])
+    name = Path(run_config.get("resumed_from") or "").name
+    return int(name) if name.isdigit() else 0
 
 
 def _backend() -> str:

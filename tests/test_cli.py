@@ -51,6 +51,9 @@ def _assert_one_line(err: str) -> None:
     ["--set", "batch_size=7"],  # 7 x 4 minibatches is not a multiple of 32 envs
     ["--set", "desired_kl=-0.01"],
     ["--resume"],  # resume needs the run: --logdir or a DIR
+    ["--num-envs", "1e400"],  # overflows int(float(...))
+    ["--set", "num_envs=inf"],
+    ["--set", "num_envs=1e400"],
 ], ids=lambda a: " ".join(a))
 def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path):
     code, err = _run_in_process(train.main, ["--task", fake_env.FAKE_TASK, "--logdir", str(tmp_path / "run"),
@@ -90,6 +93,65 @@ def test_train_refuses_a_logdir_with_checkpoints_and_leaves_it_as_it_was(tmp_pat
                                              "--num-envs", "0"], capsys)
     assert code == 2
     assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
+
+
+def _fake_checkpoint(path: Path, step: int) -> Path:
+    """A checkpoint directory with a real run config (bi_push's shipped one) and empty params."""
+    config = json.loads((REPO / "policies" / "bi_push" / "config.json").read_text())
+    (path / "params").mkdir(parents=True)
+    (path / "config.json").write_text(json.dumps(dict(config, step=step)))
+    return path
+
+
+def _tree(root: Path) -> list:
+    return sorted((p.relative_to(root), p.stat().st_mtime_ns) for p in root.rglob("*"))
+
+
+def test_train_refuses_a_checkpoint_as_logdir_and_a_fork_into_its_own_run(tmp_path, capsys):
+    lone = _fake_checkpoint(tmp_path / "policy", 5000)
+    run = tmp_path / "run"
+    early = _fake_checkpoint(run / "checkpoints" / f"{1000:012d}", 1000)
+    _fake_checkpoint(run / "checkpoints" / f"{2000:012d}", 2000)
+    before = _tree(tmp_path)
+    for argv, message in [(["--logdir", str(lone)], "is a checkpoint"),
+                          (["--resume", str(lone), "--logdir", str(lone)], "is a checkpoint"),
+                          (["--resume", str(early)], f"past step 1000 (latest {2000:012d})")]:
+        code, err = _run_in_process(train.main, ["--task", "bi_push", *argv, "--no-progress"], capsys)
+        assert code == 2 and message in err, err
+        _assert_one_line(err)
+    assert _tree(tmp_path) == before
+
+
+def test_train_resumes_a_lone_checkpoint_into_a_new_run_dir_with_its_task(tmp_path, capsys, monkeypatch):
+    from bitouch_mjx.ppo import driver
+
+    lone = _fake_checkpoint(tmp_path / "policy", 5000)
+    seen = []
+
+    def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
+        seen.append((task, Path(logdir), kw["restore_from"]))
+        raise driver.ConfigError("stop here")
+
+    monkeypatch.setattr(driver, "train", fake_train)
+    monkeypatch.chdir(tmp_path)
+    code, err = _run_in_process(train.main, ["--resume", str(lone), "--no-progress"], capsys)
+    assert code == 2 and "stop here" in err
+    (task, logdir, restore_from), = seen
+    assert task == "bi_push" and Path(restore_from) == lone
+    assert logdir.parent == Path("runs") and logdir.name.startswith("bi_push-")
+
+
+@pytest.mark.parametrize("text", ["{", '{"task": "bi_push"}'], ids=["not-json", "no-run-keys"])
+def test_a_broken_checkpoint_config_is_one_line_for_train_and_evaluate(text, tmp_path, capsys):
+    ckpt = tmp_path / "ckpt"
+    (ckpt / "params").mkdir(parents=True)
+    (ckpt / "config.json").write_text(text)
+    for main, argv in [(train.main, ["--resume", str(ckpt), "--logdir", str(tmp_path / "run")]),
+                       (evaluate.main, ["--checkpoint", str(ckpt)])]:
+        code, err = _run_in_process(main, argv, capsys)
+        assert code == 2 and str(ckpt / "config.json") in err, err
+        _assert_one_line(err)
+    assert not (tmp_path / "run").exists()
 
 
 def test_train_out_of_device_memory_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):

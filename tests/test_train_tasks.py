@@ -92,9 +92,10 @@ def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_pa
     ppo = ppo_config_lib.ppo_config("bi_gather").to_dict()
     ppo.update(num_envs=8)
     overrides = {"gum_line": "tcps", "gum_objects_episodes": 3, "episode_length": EPISODE, "image_size": 8}
-    (ckpt / checkpoint.CONFIG_NAME).write_text(json.dumps(
-        {"task": "bi_gather", "step": 2 * 8 * EPISODE, "ppo": ppo, "env_overrides": overrides,
-         "env_config": {**registry.default_config("bi_gather").to_dict(), **overrides}}, default=list))
+    run_config = {"task": "bi_gather", "step": 2 * 8 * EPISODE, "ppo": ppo, "env_overrides": overrides,
+                  "env_config": {**registry.default_config("bi_gather").to_dict(), **overrides}, "network": {},
+                  "observation_size": {}, "action_size": 4, "normalize_observations": True}
+    (ckpt / checkpoint.CONFIG_NAME).write_text(json.dumps(run_config, default=list))
     seen = []
 
     def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
@@ -107,3 +108,14 @@ def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_pa
     assert train.main(["--task", "bi_gather", "--logdir", str(tmp_path / "run"), "--resume", "--no-progress",
                        "--set", "gum_objects_episodes=2"]) == 2
     assert seen[-1]["gum_objects_episodes"] == 2
+    # A second resume: that run started at 320 with 3 object-line episodes left and trained one round
+    # more, so 2 are left (not 3 less the 3 rounds since step 0). Older configs name their start only
+    # through resumed_from.
+    second = tmp_path / "run" / "checkpoints" / f"{480:012d}"
+    (second / checkpoint.PARAMS_NAME).mkdir(parents=True)
+    overrides["gum_objects_episodes"] = 3
+    for start in (dict(start_step=320, resumed_from=str(ckpt)), dict(resumed_from=str(ckpt))):
+        (second / checkpoint.CONFIG_NAME).write_text(json.dumps(
+            dict(run_config, step=3 * 8 * EPISODE, env_overrides=overrides, **start), default=list))
+        assert train.main(["--logdir", str(tmp_path / "run"), "--resume", "--no-progress"]) == 2
+        assert seen[-1]["gum_objects_episodes"] == 2

@@ -34,6 +34,8 @@ CONFIG_NAME = "config.json"
 PARAMS_NAME = "params"
 CHECKPOINTS_DIR = "checkpoints"
 _STEP_DIR = re.compile(r"^\d+$")
+_REQUIRED_KEYS = ("task", "ppo", "network", "env_config", "observation_size", "action_size",
+                  "normalize_observations")
 
 
 class CheckpointError(ValueError):
@@ -87,8 +89,40 @@ def save(ckpt_dir: str | Path, params: tuple[Any, Any, Any], run_config: dict[st
     ckpt_dir.mkdir(parents=True)
     state = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(jax.device_get(tuple(params))))
     ocp.PyTreeCheckpointer().save(ckpt_dir / PARAMS_NAME, state)
-    (ckpt_dir / CONFIG_NAME).write_text(json.dumps(run_config, indent=2, sort_keys=True))
+    # Written last and renamed into place: a checkpoint with its config.json is whole (list_checkpoints).
+    tmp = ckpt_dir / f".{CONFIG_NAME}.tmp"
+    tmp.write_text(json.dumps(run_config, indent=2, sort_keys=True))
+    tmp.replace(ckpt_dir / CONFIG_NAME)
     return ckpt_dir
+
+
+def read_config(ckpt_dir: str | Path) -> dict[str, Any]:
+    """A checkpoint's config.json; CheckpointError if it is unreadable or lacks the keys a load needs."""
+    path = Path(ckpt_dir) / CONFIG_NAME
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"cannot read {path}: {e}") from None
+    missing = [k for k in _REQUIRED_KEYS if k not in config] if isinstance(config, dict) else list(_REQUIRED_KEYS)
+    if missing:
+        raise CheckpointError(f"{path} is not a run config (no {', '.join(missing)})")
+    return config
+
+
+def check_logdir(logdir: str | Path, restored_step: int | None) -> None:
+    """Refuse a logdir whose files a run would mix with its own: a checkpoint itself, a run's dir holding
+    checkpoints when not resuming, or (a fork from an earlier checkpoint) checkpoints past the restored
+    step, whose names the new run's would take."""
+    logdir = Path(logdir)
+    if (logdir / PARAMS_NAME).is_dir():
+        raise CheckpointError(f"logdir {logdir} is a checkpoint, not a run directory; pass another --logdir")
+    found = list_checkpoints(logdir)
+    if found and restored_step is None:
+        raise CheckpointError(f"logdir {logdir} already holds checkpoints; pass --resume or another --logdir")
+    later = [p for p in found if restored_step is not None and int(p.name) > restored_step]
+    if later:
+        raise CheckpointError(f"logdir {logdir} holds checkpoints past step {restored_step} (latest {later[-1].name}); "
+                              f"pass --logdir for a run from that earlier checkpoint")
 
 
 def list_checkpoints(run_dir: str | Path) -> list[Path]:
@@ -96,7 +130,8 @@ def list_checkpoints(run_dir: str | Path) -> list[Path]:
     root = Path(run_dir) / CHECKPOINTS_DIR
     if not root.is_dir():
         return []
-    found = [p for p in root.iterdir() if p.is_dir() and _STEP_DIR.match(p.name) and (p / PARAMS_NAME).is_dir()]
+    found = [p for p in root.iterdir() if p.is_dir() and _STEP_DIR.match(p.name) and (p / PARAMS_NAME).is_dir()
+             and (p / CONFIG_NAME).is_file()]
     return sorted(found, key=lambda p: int(p.name))
 
 
@@ -130,7 +165,7 @@ def _restore_raw(params_dir: Path):
 def load(path: str | Path) -> Checkpoint:
     """Load a checkpoint (or a run's latest) by rebuilding its networks from the saved config."""
     ckpt_dir = resolve(path)
-    config = json.loads((ckpt_dir / CONFIG_NAME).read_text())
+    config = read_config(ckpt_dir)
     nets = build_networks(config)
     template = params_template(config, nets)
     raw = _restore_raw((ckpt_dir / PARAMS_NAME).absolute())

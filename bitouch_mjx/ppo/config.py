@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import math
 from typing import Any
 
 import ml_collections
@@ -164,7 +165,7 @@ def parse_value(raw: str, current: Any) -> Any:
             value = float(raw)  # allow 1e6
         except ValueError:
             value = None
-        if value is None or value != int(value):
+        if value is None or not math.isfinite(value) or value != int(value):
             raise ValueError(f"expected an integer, got {raw!r}")
         return int(value)
     if isinstance(current, float):

@@ -444,8 +444,10 @@ def train(task: str,
 
     logdir = Path(logdir) if logdir is not None else None
     if logdir is not None:
-        if checkpoint.list_checkpoints(logdir) and restored is None:
-            raise ConfigError(f"logdir {logdir} already holds checkpoints; pass --resume or another --logdir")
+        try:
+            checkpoint.check_logdir(logdir, restored.step if restored is not None else None)
+        except checkpoint.CheckpointError as e:
+            raise ConfigError(str(e)) from None
         logdir.mkdir(parents=True, exist_ok=True)
 
     ndev = devices_to_use(ppo_cfg)
@@ -466,14 +468,16 @@ def train(task: str,
         devices=ndev,
         backend=jax.default_backend(),
         resumed_from=str(restored.path) if restored is not None else None,
+        start_step=step_offset,
         versions=versions(),
     ))
     if logdir is not None:
         # config.json is the run as last started (a curriculum's current stage); an earlier start's config
         # is kept as config.until-STEP.json, STEP being where it handed over.
         top = logdir / checkpoint.CONFIG_NAME
-        if top.exists():
-            top.replace(logdir / f"config.until-{step_offset:012d}.json")
+        until = logdir / f"config.until-{step_offset:012d}.json"
+        if top.exists() and not until.exists():  # if there is one, it trained to STEP; config.json trained nothing
+            top.replace(until)
         top.write_text(json.dumps(run_config, indent=2, sort_keys=True))
 
     total = planned_env_steps(ppo_cfg)
