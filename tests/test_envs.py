@@ -530,14 +530,32 @@ def test_bi_lift_progress_is_the_height_gained_towards_the_top_goal():
     assert float(m3["progress"]) == pytest.approx(-0.010, abs=1e-5)
 
 
+def test_bi_lift_ends_once_the_rising_sensors_have_left_the_object_behind():
+    # The sensors rise at 5 mm/s whatever the policy does, so an object they lost (or never gripped) stays
+    # on the table: 30 mm below their centres, where the tips are past its top face, the episode ends.
+    env, reset, _ = compiled("bi_lift")
+    state = reset(jax.random.split(jax.random.PRNGKey(11), N))
+    info = info_of(state, 0)
+    d = jax.tree.map(lambda x: x[0], state.pipeline_state)
+    z_obj = float(env.object_poses(d)[0, 2])
+    tcp = jnp.asarray(env.rest_tcp_task)
+    task_step = jax.jit(env.task_step)
+    for lag, ends in [(0.0, 0.0), (0.029, 0.0), (0.031, 1.0)]:
+        _, done, _, _ = task_step(d, info, tcp.at[:, 2].set(z_obj + lag))
+        assert float(done) == ends, lag
+
+
 def test_bi_reorient_unstable_world_is_reset_and_counted():
     env, reset, step = compiled("bi_reorient")
     state = reset(jax.random.split(jax.random.PRNGKey(10), N))
     state = rollout("bi_reorient", [np.zeros(6)] * 2, state)
+    before = {k: float(v[1]) for k, v in state.metrics.items() if k != "unstable"}
     bad = state.pipeline_state.replace(qvel=state.pipeline_state.qvel.at[1].set(jnp.nan))
     state = step(state.replace(pipeline_state=bad), jnp.zeros((N, 6)))
     assert finite(state.obs) and finite(state.reward) and finite(state.pipeline_state.qpos)
     assert np.asarray(state.metrics["unstable"]).tolist() == [0.0, 1.0, 0.0, 0.0]
+    # its task metrics are the last measured ones, not those of the sanitised (zeroed) state
+    assert {k: float(state.metrics[k][1]) for k in before} == before
     assert float(state.done[1]) == 1.0 and float(state.info["episode_metrics"]["unstable"][1]) == 1.0
     # World 1 starts afresh: its object is back at the centre, the other worlds carry on.
     obj = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state))

@@ -249,6 +249,8 @@ class BiTouchEnv(Env):
         data = data.where(unstable, clean) if self._warp else clean
         tcp = self.measured_tcp(data)
         reward, done, metrics, info = self.task_step(data, info, tcp)
+        # The sanitised state is no measurement: an unstable step's task metrics stay at the last step's.
+        metrics = {k: jnp.where(unstable, state.metrics[k], v) if k in state.metrics else v for k, v in metrics.items()}
         metrics["unstable"] = unstable.astype(jnp.float32)
         obs = jax.tree.map(lambda x: jnp.where(unstable, 0.0, x), self._obs(data, info, tcp))
         reward = jnp.where(unstable, 0.0, jnp.nan_to_num(reward))

@@ -23,6 +23,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.goal_spacing_m = 0.018  # ... 18 mm apart upward, the first at the start height
     c.goal_tolerance_m = 0.009  # half the spacing
     c.desired_indentation_m = 0.004
+    # Dropped (the episode ends) once the object's centre is this far below the sensors': past half its
+    # 50 mm height the tips are above its top face, and as they only rise, the top goal is out of reach.
+    c.drop_lag_m = 0.03
     # How far each sensor starts into the object's end face, drawn per episode (negative: a gap). The
     # original always starts 5 mm in (embed_dist), and from there holding still carries the object to
     # the top goal in 19 of 20 episodes: the task needs no policy. From a gap the policy must close the
@@ -116,7 +119,8 @@ class BiLift(BiTouchEnv):
         reached = jnp.abs(p_obj[2] - z_goal) < c.goal_tolerance_m
         goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
         success = goal_index >= c.n_goals
-        dropped = (p_obj[2] < info["z0"] - 0.02) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
+        # Not a height test: the table plane holds a dropped object at its start height.
+        dropped = (p_obj[2] < jnp.mean(tcp[:, 2]) - c.drop_lag_m) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
         # A drop hands back all the progress so far, or throwing the object up and out would pay.
         p_top = jnp.array([0.0, 0.0, info["z0"] + c.goal_spacing_m * (c.n_goals - 1)])
         p_end = jnp.where(dropped, jnp.array([0.0, 0.0, info["z0"]]), p_obj)

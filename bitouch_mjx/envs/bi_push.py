@@ -141,7 +141,7 @@ class BiPush(BiTouchEnv):
                                  (c.path_x_m[0], c.path_x_m[1] + 0.05))
         terms["progress"] = distance_progress(goals_p[-1], info["p_prev"], p_obj)
         reward = reward + c.reward_config.scales.progress * terms["progress"] + c.reward_config.scales.goal * reached
-        done = success | (error > c.max_path_error_m) | (obj[2] < -0.05)
+        done = success | (error > c.max_path_error_m)
         # The paper's trajectory error: the bar's mean distance from the path over the episode so far.
         error_sum, n = info["error_sum"] + error, info["error_steps"] + 1.0
         info = dict(info, goal_index=goal_index, p_prev=p_obj, error_sum=error_sum, error_steps=n)
