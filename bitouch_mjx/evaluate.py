@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         try:
-            ckpt = checkpoint.load(args.checkpoint)
+            ckpt = checkpoint.load(args.checkpoint, checkpoint.RUN_KEYS)
         except checkpoint.CheckpointError as e:
             raise cli.UsageError(str(e)) from None
         task = ckpt.config["task"]

@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
                 restore_from = Path(args.resume)
             try:
                 ckpt_dir = checkpoint.resolve(restore_from)
-                restored_config = checkpoint.read_config(ckpt_dir)
+                restored_config = checkpoint.read_config(ckpt_dir, checkpoint.RUN_KEYS)
             except checkpoint.CheckpointError as e:
                 raise cli.UsageError(str(e)) from None
             if args.logdir is None and ckpt_dir.parent.name == checkpoint.CHECKPOINTS_DIR:

@@ -34,8 +34,8 @@ CONFIG_NAME = "config.json"
 PARAMS_NAME = "params"
 CHECKPOINTS_DIR = "checkpoints"
 _STEP_DIR = re.compile(r"^\d+$")
-_REQUIRED_KEYS = ("task", "ppo", "network", "env_config", "observation_size", "action_size",
-                  "normalize_observations")
+_NETWORK_KEYS = ("task", "network", "observation_size", "action_size", "normalize_observations")
+RUN_KEYS = ("ppo", "env_config")  # what training and evaluation read besides the network
 
 
 class CheckpointError(ValueError):
@@ -96,14 +96,16 @@ def save(ckpt_dir: str | Path, params: tuple[Any, Any, Any], run_config: dict[st
     return ckpt_dir
 
 
-def read_config(ckpt_dir: str | Path) -> dict[str, Any]:
-    """A checkpoint's config.json; CheckpointError if it is unreadable or lacks the keys a load needs."""
+def read_config(ckpt_dir: str | Path, also: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A checkpoint's config.json; CheckpointError if it is unreadable or lacks the keys that rebuild its
+    network, or those in `also`."""
     path = Path(ckpt_dir) / CONFIG_NAME
     try:
         config = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise CheckpointError(f"cannot read {path}: {e}") from None
-    missing = [k for k in _REQUIRED_KEYS if k not in config] if isinstance(config, dict) else list(_REQUIRED_KEYS)
+    keys = _NETWORK_KEYS + tuple(also)
+    missing = [k for k in keys if k not in config] if isinstance(config, dict) else list(keys)
     if missing:
         raise CheckpointError(f"{path} is not a run config (no {', '.join(missing)})")
     return config
@@ -162,10 +164,11 @@ def _restore_raw(params_dir: Path):
             return checkpointer.restore(params_dir)
 
 
-def load(path: str | Path) -> Checkpoint:
-    """Load a checkpoint (or a run's latest) by rebuilding its networks from the saved config."""
+def load(path: str | Path, also: tuple[str, ...] = ()) -> Checkpoint:
+    """Load a checkpoint (or a run's latest) by rebuilding its networks from the saved config (which must
+    also hold the keys in `also`)."""
     ckpt_dir = resolve(path)
-    config = read_config(ckpt_dir)
+    config = read_config(ckpt_dir, also)
     nets = build_networks(config)
     template = params_template(config, nets)
     raw = _restore_raw((ckpt_dir / PARAMS_NAME).absolute())
