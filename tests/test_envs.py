@@ -545,6 +545,24 @@ def test_bi_lift_ends_once_the_rising_sensors_have_left_the_object_behind():
         assert float(done) == ends, lag
 
 
+def test_bi_reorient_evaluates_on_uniform_goal_angles_and_trains_on_larger_ones(monkeypatch):
+    # Paper: tests draw the goal from U(30°, 90°) (mean 60°); training draws larger angles more often:
+    # with bias 2, p ∝ (angle - 30°), mean 30° + 60° · 2/3 = 70°.
+    env, _, _ = compiled("bi_reorient")
+    obj = env.sample_objects(jax.random.PRNGKey(0))
+    draw = jax.jit(jax.vmap(lambda k, bias: env.reset_task(k, obj, angle_bias=bias)[2]["goal_angle"],
+                            in_axes=(0, None)), static_argnums=1)
+    keys = jax.random.split(jax.random.PRNGKey(1), 4000)
+    for bias, mean in [(None, 70.0), (env.config.eval_large_angle_bias, 60.0)]:
+        angles = np.degrees(np.abs(np.asarray(draw(keys, bias))))
+        assert angles.min() >= 30.0 - 1e-4 and angles.max() <= 90.0 + 1e-4
+        assert angles.mean() == pytest.approx(mean, abs=1.0), bias
+    seen = []
+    monkeypatch.setattr(env, "reset", lambda rng, **kw: seen.append(kw))
+    env.eval_reset(jax.random.PRNGKey(0), 3)
+    assert seen == [{"angle_bias": 1.0}]
+
+
 def test_bi_reorient_unstable_world_is_reset_and_counted():
     env, reset, step = compiled("bi_reorient")
     state = reset(jax.random.split(jax.random.PRNGKey(10), N))

@@ -198,14 +198,15 @@ class BiTouchEnv(Env):
                 for k, (name, (lo, hi)) in zip(keys, self._randomised.items())}
 
     # --- brax Env API -----------------------------------------------------------------------------
-    def reset(self, rng: jax.Array) -> State:
+    def reset(self, rng: jax.Array, **task_kwargs) -> State:
+        """A new episode; `task_kwargs` go to reset_task (an evaluation protocol's draws, e.g. eval_reset's)."""
         # Its own key (folded in, not split off) keeps every other draw of an episode as it is without it.
         dyn = self.sample_dynamics(jax.random.fold_in(rng, 0xD1))
         rng, k_obj, k_task = jax.random.split(rng, 3)
         obj = self.sample_objects(k_obj)
         if "object_mass" in dyn:
             obj = dataclasses.replace(obj, mass=obj.mass * dyn["object_mass"])  # kept in dyn for the critic
-        poses, target, task_info = self.reset_task(k_task, obj)
+        poses, target, task_info = self.reset_task(k_task, obj, **task_kwargs)
         model = self._model(dict(object=obj, dynamics=dyn))
         data = (mjx.make_data(self.mj_model, impl="warp", naconmax=self.config.warp_naconmax,
                               njmax=self.config.warp_njmax) if self._warp else mjx.make_data(self.mj_model))

@@ -21,7 +21,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.object_mass_kg = 0.05  # original
     c.goal_angle_deg = (30.0, 90.0)  # paper: U(30°, 90°)
     c.goal_direction = "both"  # both | ccw | cw (the paper trained one policy per direction on the robot)
-    c.large_angle_bias = 2.0  # p(angle) ∝ angle^(bias-1) over the range: >1 samples larger angles more often
+    # Training draws larger goal angles more often (paper): p(angle) ∝ (angle - 30°)^(bias - 1). The
+    # paper's tests draw U(30°, 90°): evaluation (eval_reset) draws with eval_large_angle_bias.
+    c.large_angle_bias = 2.0
+    c.eval_large_angle_bias = 1.0
     c.n_subgoals = 10  # the goal angle split evenly, as a curriculum
     c.subgoal_tolerance_rad = 0.04  # original
     c.hold_steps = 10  # the final pose must hold this long
@@ -79,6 +82,13 @@ def contact_points(p_obj, th_obj, length, indentation):
 class BiReorient(BiTouchEnv):
     task = "bi_reorient"
     eval_metrics = ("translation_error_mm", "orientation_error_deg", "success")
+    eval_replaces = {"large_angle_bias": "eval_large_angle_bias"}
+
+    def __init__(self, config):
+        for key in ("large_angle_bias", "eval_large_angle_bias"):
+            if not config[key] > 0:
+                raise ValueError(f"{key} must be positive, got {config[key]}")
+        super().__init__(config)
 
     def scene_objects(self):
         c = self.config
@@ -91,11 +101,15 @@ class BiReorient(BiTouchEnv):
         size = jnp.array([[c.object_depth_m / 2, length / 2, c.object_height_m / 2]])
         return ObjectParams(size, jnp.array([c.object_mass_kg]))
 
-    def reset_task(self, rng, obj):
+    def eval_reset(self, rng, episode_index):
+        """reset(rng) with the goal angle drawn as the paper's tests draw it."""
+        return self.reset(rng, angle_bias=self.config.eval_large_angle_bias)
+
+    def reset_task(self, rng, obj, angle_bias=None):
         c = self.config
         k_ang, k_dir, k_ind = jax.random.split(rng, 3)
         lo, hi = np.deg2rad(c.goal_angle_deg)
-        u = jax.random.uniform(k_ang) ** (1.0 / c.large_angle_bias)
+        u = jax.random.uniform(k_ang) ** (1.0 / (angle_bias or c.large_angle_bias))
         angle = lo + (hi - lo) * u
         sign = {"ccw": 1.0, "cw": -1.0}.get(c.goal_direction)
         if sign is None:
