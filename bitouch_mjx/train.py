@@ -13,7 +13,6 @@ Bad input prints one line on stderr and exits with code 2.
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
