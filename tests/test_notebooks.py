@@ -52,7 +52,9 @@ def test_the_training_notebook_trains_writes_a_checkpoint_and_evaluates_it(tmp_p
     assert ns["run_config"]["ppo"]["num_timesteps"] == 512  # the settings reached the run
     assert ns["run_config"]["env_config"]["episode_length"] == 16
     assert ns["result"].checkpoint is not None and ns["result"].checkpoint.is_dir()
+    # the training rollouts' episode metrics (brax's host callback) arrived, and no observation was sanitised
     assert ns["curve"] and all(np.isfinite(reward) for _, reward, _ in ns["curve"])
+    assert all(row["episode/nonfinite_obs"] == 0.0 for row in ns["rows"] if "episode/sum_reward" in row)
     assert ns["results"].num_episodes == 4
     for name in ns["metrics"]:
         assert np.isfinite(ns["results"].metrics[name]).all(), name

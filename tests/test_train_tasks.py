@@ -12,6 +12,10 @@ from bitouch_mjx.ppo import checkpoint
 from tiny import set_args
 
 EPISODE = 20  # short episodes: the evaluation rollout is episode_length steps long
+# brax logs the training rollouts' episode metrics through a host callback, and JAX does not cache a program
+# with one, so its training step would be compiled afresh every run (over a minute each here). Without it the
+# trainings compile once per machine; the training notebook's test keeps it and checks what it logs.
+NO_CALLBACK = ["--set", "log_training_metrics=false"]
 
 
 def tiny_train(logdir, task, *extra):
@@ -37,11 +41,10 @@ def check_evaluation(logdir, task, tmp_path, capsys):
 @pytest.mark.parametrize("task", ["bi_push", "bi_reorient", "bi_lift"])
 def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
     logdir = tmp_path / "run"
-    assert tiny_train(logdir, task) == 0
+    assert tiny_train(logdir, task, *NO_CALLBACK) == 0
     assert [int(p.name) for p in checkpoint.list_checkpoints(logdir)] == [1024, 2048]
     summary = json.loads((logdir / "train_summary.json").read_text())
     assert summary["env_steps"] == 2048 and summary["last_scalars"]["perf/env_steps_per_s"] > 0
-    assert summary["last_scalars"].get("episode/nonfinite_obs", 0.0) == 0.0
     data = check_evaluation(logdir, task, tmp_path, capsys)
     assert data["step"] == 2048
 
@@ -49,12 +52,13 @@ def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
 def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
     logdir = tmp_path / "run"
     # with domain randomisation, which the resumed stage and the evaluation keep
-    assert tiny_train(logdir, "bi_gather", "--set", "gum_line=objects", "--set", "randomise.table_friction=0.5,1.5",
-                      "--set", "randomise.image_noise=0.01") == 0
+    assert tiny_train(logdir, "bi_gather", *NO_CALLBACK, "--set", "gum_line=objects",
+                      "--set", "randomise.table_friction=0.5,1.5", "--set", "randomise.image_noise=0.01") == 0
     assert train.main(["--logdir", str(logdir), "--task", "bi_gather", "--resume", "--num-timesteps", "1024",
-                       "--no-progress", "--set", "gum_line=tcps", "--set", "num_evals=2"]) == 0
+                       "--no-progress", "--set", "gum_line=tcps", "--set", "num_evals=2"]) == 0  # keeps NO_CALLBACK
     ckpt = checkpoint.load(logdir)
     assert ckpt.step == 3072
+    assert ckpt.config["ppo"]["log_training_metrics"] is False
     assert ckpt.config["env_overrides"]["gum_line"] == "tcps"
     assert ckpt.config["env_config"]["gum_line"] == "tcps" and ckpt.config["env_config"]["image_size"] == 8
     assert ckpt.config["env_config"]["randomise"]["table_friction"] == [0.5, 1.5]
