@@ -441,3 +441,36 @@ def test_evaluate_notes_a_training_key_that_the_eval_protocol_replaces():
                      "(--set eval_perturbation_count=...)"]
     assert evaluate.replaced_key_notes(env, {"perturbation_count", "eval_perturbation_count"}) == []
     assert evaluate.replaced_key_notes(types.SimpleNamespace(config={}), {"perturbation_count"}) == []
+
+
+class _BlowsUpAtTheWall(fake_env.FakeTouchEnv):
+    """The base envs' contract on an unstable step: done, `unstable` 1, task metrics kept at the last step's.
+    Here it happens when point 0 reaches the right wall in an episode whose goal is in the right half."""
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        return state.replace(metrics={**state.metrics, "unstable": jnp.zeros(())})
+
+    def step(self, state, action):
+        nstate = super().step(state, action)
+        unstable = (nstate.info["pos"][0, 0] >= 1.0) & (nstate.info["goal"][0] > 0.5)
+        metrics = {k: jnp.where(unstable, state.metrics[k], v) for k, v in nstate.metrics.items()}
+        return nstate.replace(done=unstable.astype(jnp.float32),
+                              metrics={**metrics, "unstable": unstable.astype(jnp.float32)})
+
+
+def test_evaluation_reports_the_episodes_an_unstable_step_ended():
+    from bitouch_mjx.ppo import evaluation
+
+    env = _BlowsUpAtTheWall(episode_length=12)
+    runner = evaluation.EpisodeRunner(env, num_episodes=8, episode_length=12, metric_names=env.eval_metrics)
+    results = runner.run(lambda obs, key: (jnp.ones((obs["proprio"].shape[0], 4)), {}), seed=3)  # all to +x
+    goals = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 8)).info["goal"][:, 0]
+    cut = np.asarray(goals > 0.5)
+    assert 0 < cut.sum() < 8  # both kinds among the 8 episodes
+    assert results.metrics["unstable"].tolist() == cut.astype(float).tolist()  # kept beside the table's metrics
+    assert np.all(results.episode_length[cut] < 12) and np.all(results.episode_length[~cut] == 12)
+    assert results.unstable_note().startswith(f"{cut.sum()} of 8 episodes ended early on an unstable")
+    assert "unstable" not in evaluation.markdown_table("t", results, env.eval_metrics)
+    stable = evaluation.EpisodeRunner(fake_env.FakeTouchEnv(), 2, 5).run(lambda o, k: (jnp.zeros((2, 4)), {}))
+    assert "unstable" not in stable.metrics and stable.unstable_note() is None

@@ -25,6 +25,7 @@ import numpy as np
 from mujoco import mjx
 
 _TACTILE_KEYS = ("tactile", "pixels/tactile")
+UNSTABLE = "unstable"
 
 
 @dataclasses.dataclass
@@ -43,6 +44,14 @@ class EpisodeResults:
     @property
     def num_episodes(self) -> int:
         return int(self.episode_reward.shape[0])
+
+    def unstable_note(self) -> str | None:
+        """A line saying how many episodes an unstable physics step ended, if any did."""
+        cut = int(np.sum(np.asarray(self.metrics.get(UNSTABLE, 0.0)) > 0))
+        if not cut:
+            return None
+        return (f"{cut} of {self.num_episodes} episodes ended early on an unstable physics step; their metrics "
+                "are their last stable step's")
 
 
 def _mean_std(values: np.ndarray) -> dict[str, float]:
@@ -69,7 +78,8 @@ def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric
     else:
         state = jax.vmap(env.reset)(keys)
     step = jax.vmap(env.step)
-    names = tuple(m for m in metric_names if m in state.metrics)
+    # "unstable" (the envs' count of sanitised physics steps) is always kept: such an episode was cut short.
+    names = tuple(m for m in dict.fromkeys((*metric_names, UNSTABLE)) if m in state.metrics)
     first = _world(state, 0) if record else None
 
     def body(carry, t):
