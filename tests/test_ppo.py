@@ -22,6 +22,9 @@ REPO = TESTS_DIR.parent
 OBS_SIZE = {"tactile": (2, 16, 16), "proprio": (6,), "privileged": (3,)}
 
 fake_env.register()
+# Without brax's training-metrics host callback JAX caches the training step (tests/test_train_tasks.py);
+# for the trainings that do not read the 'episode/*' and 'loss/*' scalars it sends.
+NO_CALLBACK = "log_training_metrics=false"
 
 
 def _obs(key, batch=5):
@@ -266,7 +269,7 @@ def test_training_uses_both_of_two_cpu_devices(tmp_path):
         fake_env.register()
         from bitouch_mjx import train
         from bitouch_mjx.ppo import checkpoint
-        settings = sum((["--set", s] for s in {TINY_SETTINGS!r}), [])
+        settings = sum((["--set", s] for s in {[*TINY_SETTINGS, NO_CALLBACK]!r}), [])
         err = io.StringIO()
         with contextlib.redirect_stderr(err):
             bad = train.main(["--task", "fake_touch", "--num-envs", "7", "--logdir", {str(tmp_path / 'bad')!r},
@@ -375,7 +378,7 @@ def test_max_minutes_stops_after_the_first_epoch_past_it_and_keeps_its_checkpoin
     # num_evals=3: epochs end at 2048 and 4096 steps; a tiny budget is past by the first one.
     rc = train.main(["--task", fake_env.FAKE_TASK, "--num-envs", "8", "--num-timesteps", "4096",
                      "--image-size", "16", "--logdir", str(logdir), "--no-progress", "--max-minutes", "1e-6",
-                     *set_args()])
+                     *set_args([*TINY_SETTINGS, NO_CALLBACK])])
     assert rc == 0
     assert "stopped by --max-minutes" in capsys.readouterr().out
     assert [int(p.name) for p in checkpoint.list_checkpoints(logdir)] == [2048]
