@@ -120,8 +120,9 @@ def main(argv: list[str] | None = None) -> int:
         except RuntimeError as e:
             return cli.fail(PROG, str(e))
         print(f"video: {path}", file=sys.stderr)
-    if results.unstable_note():
-        print(f"{PROG}: warning: {results.unstable_note()}", file=sys.stderr)
+    unstable = results.unstable_note()
+    if unstable:
+        print(f"{PROG}: warning: {unstable}", file=sys.stderr)
     if not finite:
         print(f"{PROG}: warning: some metrics are not finite", file=sys.stderr)
     return 0

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import fake_env
-from tiny import TINY_NET, TINY_SETTINGS, set_args
+from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
 from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks
 
 TESTS_DIR = Path(__file__).resolve().parent
@@ -22,9 +22,6 @@ REPO = TESTS_DIR.parent
 OBS_SIZE = {"tactile": (2, 16, 16), "proprio": (6,), "privileged": (3,)}
 
 fake_env.register()
-# Without brax's training-metrics host callback JAX caches the training step (tests/test_train_tasks.py);
-# for the trainings that do not read the 'episode/*' and 'loss/*' scalars it sends.
-NO_CALLBACK = "log_training_metrics=false"
 
 
 def _obs(key, batch=5):

@@ -9,13 +9,9 @@ import pytest
 
 from bitouch_mjx import envs, evaluate, train
 from bitouch_mjx.ppo import checkpoint
-from tiny import set_args
+from tiny import NO_CALLBACK, set_args
 
 EPISODE = 20  # short episodes: the evaluation rollout is episode_length steps long
-# brax logs the training rollouts' episode metrics through a host callback, and JAX does not cache a program
-# with one, so its training step would be compiled afresh every run (over a minute each here). Without it the
-# trainings compile once per machine; the training notebook's test keeps it and checks what it logs.
-NO_CALLBACK = ["--set", "log_training_metrics=false"]
 
 
 def tiny_train(logdir, task, *extra):
@@ -41,7 +37,7 @@ def check_evaluation(logdir, task, tmp_path, capsys):
 @pytest.mark.parametrize("task", ["bi_push", "bi_reorient", "bi_lift"])
 def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
     logdir = tmp_path / "run"
-    assert tiny_train(logdir, task, *NO_CALLBACK) == 0
+    assert tiny_train(logdir, task, "--set", NO_CALLBACK) == 0
     assert [int(p.name) for p in checkpoint.list_checkpoints(logdir)] == [1024, 2048]
     summary = json.loads((logdir / "train_summary.json").read_text())
     assert summary["env_steps"] == 2048 and summary["last_scalars"]["perf/env_steps_per_s"] > 0
@@ -52,7 +48,7 @@ def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
 def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
     logdir = tmp_path / "run"
     # with domain randomisation, which the resumed stage and the evaluation keep
-    assert tiny_train(logdir, "bi_gather", *NO_CALLBACK, "--set", "gum_line=objects",
+    assert tiny_train(logdir, "bi_gather", "--set", NO_CALLBACK, "--set", "gum_line=objects",
                       "--set", "randomise.table_friction=0.5,1.5", "--set", "randomise.image_noise=0.01") == 0
     assert train.main(["--logdir", str(logdir), "--task", "bi_gather", "--resume", "--num-timesteps", "1024",
                        "--no-progress", "--set", "gum_line=tcps", "--set", "num_evals=2"]) == 0  # keeps NO_CALLBACK

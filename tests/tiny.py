@@ -6,6 +6,12 @@ TINY_NET = dict(tactile_channels=(4,), tactile_kernel_sizes=(4,), tactile_stride
 TINY_SETTINGS = [f"network.{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in TINY_NET.items()] + [
     "batch_size=8", "num_minibatches=4", "unroll_length=8", "num_evals=3", "num_updates_per_batch=2"]
 
+# brax logs the training rollouts' episode metrics through a host callback, and JAX does not cache a program
+# with one, so such a training step is compiled afresh every run (over a minute for a task's, here). The
+# trainings that read none of the 'episode/*' and 'loss/*' scalars it sends run without it; the training
+# notebook's test keeps it and checks what it logs.
+NO_CALLBACK = "log_training_metrics=false"
+
 
 def set_args(settings=TINY_SETTINGS) -> list[str]:
     return sum((["--set", s] for s in settings), [])

@@ -78,7 +78,7 @@ def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric
     else:
         state = jax.vmap(env.reset)(keys)
     step = jax.vmap(env.step)
-    # "unstable" (the envs' count of sanitised physics steps) is always kept: such an episode was cut short.
+    # "unstable" (the envs' flag of a sanitised physics step) is always kept: such an episode was cut short.
     names = tuple(m for m in dict.fromkeys((*metric_names, UNSTABLE)) if m in state.metrics)
     first = _world(state, 0) if record else None
 
