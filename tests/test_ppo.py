@@ -15,7 +15,7 @@ import pytest
 
 import fake_env
 from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
-from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks
+from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks, progress
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO = TESTS_DIR.parent
@@ -413,15 +413,15 @@ def test_brax_builds_its_unused_evaluator_on_one_world_of_the_null_env(tmp_path,
 
 def test_max_minutes_stops_before_an_epoch_that_would_end_past_it(monkeypatch):
     clock = {"now": 1000.0}
-    monkeypatch.setattr(driver.time, "time", lambda: clock["now"])
-    reporter = driver.ProgressReporter(total_steps=10_000, step_offset=0, logdir=None, headline=None,
-                                       env_metrics=(), final_metrics=(), show_progress=False, user_fn=None,
-                                       time_limit_s=100.0)
+    monkeypatch.setattr(progress.time, "time", lambda: clock["now"])
+    reporter = progress.ProgressReporter(total_steps=10_000, step_offset=0, logdir=None, headline=None,
+                                         env_metrics=(), final_metrics=(), show_progress=False, user_fn=None,
+                                         time_limit_s=100.0)
     epoch = {"training/policy_loss": 0.0}
     clock["now"] += 70.0  # first epoch, compilation included: 70 s; 30 s left, no guide to the next one
     reporter(1000, epoch)
     clock["now"] += 20.0  # second epoch: 20 s; at 90 s another 20 s would end at 110 s
-    with pytest.raises(driver.TimeLimitReached):
+    with pytest.raises(progress.TimeLimitReached):
         reporter(2000, epoch)
     clock["now"] += 20.0
     reporter.start_time = clock["now"] - 75.0  # at 75 s after another 20 s epoch: 95 s still fits
