@@ -255,7 +255,8 @@ def test_bi_push_scripted_push_moves_bar_forward():
 def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_the_gain():
     env, reset, _ = compiled("bi_push")
     state = reset(jax.random.split(jax.random.PRNGKey(5), N))
-    errors = [np.asarray(state.metrics["path_error_mm"])]  # the mean covers the start state too
+    assert np.all(np.asarray(state.info["error_steps"]) == 0)  # the start pose is no sample: no step yet
+    errors = []
     for _ in range(8):
         before = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
         state = rollout("bi_push", [[1.0, 0.1, 1.0, -0.1]], state)
@@ -266,6 +267,54 @@ def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_the_gai
         assert np.allclose(np.asarray(state.metrics["progress"]), gain, atol=1e-6)
     assert np.allclose(np.asarray(state.metrics["trajectory_error_mm"]), np.mean(errors, axis=0), atol=1e-3)
     assert np.all(np.asarray(state.metrics["progress"]) > 0)  # pushed forward, towards the last goal
+
+
+def test_bi_push_path_distance_is_to_the_curve_between_its_samples():
+    from bitouch_mjx.envs.bi_push import distance_to_path, path_angle, path_y
+
+    dist = jax.jit(distance_to_path, static_argnums=(3, 4))
+    period, x_range = 0.05, (-0.28, 0.10)
+    for kind, param in ((0, 0.2), (1, 0.02)):
+        for x in (-0.2771, -0.1003, 0.0417):  # between the 1.5 mm samples
+            th = float(path_angle(x, kind, param, period))
+            on = np.array([x, float(path_y(x, kind, param, period))])
+            normal = np.array([-np.sin(th), np.cos(th)])
+            assert float(dist(jnp.asarray(on), kind, param, period, x_range)) < 2e-6
+            # 10 mm off along the normal is 10 mm from the path (the sine's radius is ≥ period² / a = 125 mm)
+            off = float(dist(jnp.asarray(on + 0.01 * normal), kind, param, period, x_range))
+            assert off == pytest.approx(0.01, abs=1e-5)
+
+
+def test_bi_push_evaluation_takes_the_two_path_types_in_turn():
+    env, _, _ = compiled("bi_push")
+    assert env.eval_episodes == 20  # the paper's 20 tests, 10 of each type
+    assert envs.make("bi_push", image_size=8, eval_tests_per_path=3, path_types=("sinusoidal",)).eval_episodes == 3
+    ev = jax.jit(jax.vmap(env.eval_reset))(jax.random.split(jax.random.PRNGKey(3), N), jnp.arange(N))
+    kind, param = np.asarray(ev.info["path_kind"]), np.asarray(ev.info["path_param"])
+    np.testing.assert_array_equal(kind, [0, 1, 0, 1])
+    assert np.all(np.abs(param[kind == 0]) <= 0.28) and np.all(np.abs(param[kind == 1]) <= 0.020)
+    p = np.asarray(jax.vmap(env.object_poses)(ev.pipeline_state))[:, 0, :2]  # on its path, at the start x
+    y = np.where(kind == 0, param * p[:, 0], param * np.sin(p[:, 0] / env.config.sine_period_m))
+    np.testing.assert_allclose(p[:, 1], y, atol=1e-6)
+    for bad in (dict(eval_tests_per_path=0), dict(path_types=("circle",)), dict(path_types=())):
+        with pytest.raises(ValueError, match="eval_tests_per_path|path_types"):
+            envs.make("bi_push", image_size=8, **bad)
+
+
+def test_reset_takes_no_step_and_keeps_the_task_info_keys():
+    env, reset, step = compiled("bi_gather")
+    state = reset(jax.random.split(jax.random.PRNGKey(12), N))
+    assert np.all(np.asarray(state.info["t"]) == 0) and np.all(np.asarray(state.info["success_step"]) == -1)
+    state = step(state, jnp.zeros((N, env.action_size)))
+    assert np.all(np.asarray(state.info["t"]) == 1)  # the line is rebuilt at t = 75, 150, ... as the paper's h
+
+    class AddsAKey(bi_push.BiPush):
+        def task_step(self, data, info, tcp):
+            reward, done, metrics, info = super().task_step(data, info, tcp)
+            return reward, done, metrics, dict(info, extra=jnp.zeros(()))
+
+    with pytest.raises(TypeError, match="task_step must keep reset_task's info keys"):
+        jax.eval_shape(AddsAKey(bi_push.default_config()).reset, jax.random.PRNGKey(0))
 
 
 def test_bi_reorient_scripted_rotation_reaches_subgoals_and_success():

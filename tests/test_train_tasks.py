@@ -44,6 +44,9 @@ def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
     assert summary["env_steps"] == 2048 and summary["last_scalars"]["perf/env_steps_per_s"] > 0
     data = check_evaluation(logdir, task, tmp_path, capsys)
     assert data["step"] == 2048
+    if task == "bi_push":  # the paper's protocol: the path types in turn, the error reported for each
+        assert data["metrics"]["sinusoidal_path"]["values"] == [0.0, 1.0]
+        assert sorted(data["groups"]["trajectory_error_mm_by_sinusoidal_path"]) == ["0", "1"]
 
 
 def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):

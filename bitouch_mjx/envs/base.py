@@ -224,7 +224,12 @@ class BiTouchEnv(Env):
         data = mjx.kinematics(model, data)
         info = dict(rng=rng, target=target, object=obj, dynamics=dyn, unstable=jnp.zeros(()), **task_info)
         tcp = self.measured_tcp(data)
-        _, _, metrics, info = self.task_step(data, info, tcp)
+        # task_step gives the metrics' structure; its info is a step taken, which the episode has not
+        # (it advanced bi_gather's step counter and put the start pose in bi_push's trajectory error).
+        _, _, metrics, stepped = self.task_step(data, info, tcp)
+        if jax.tree.structure(stepped) != jax.tree.structure(info):
+            raise TypeError(f"{self.task}: task_step must keep reset_task's info keys: "
+                            f"{sorted(info)} became {sorted(stepped)}")
         metrics = jax.tree.map(jnp.zeros_like, metrics)
         metrics["unstable"] = jnp.zeros(())
         obs = self._obs(data, info, tcp)

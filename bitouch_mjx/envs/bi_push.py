@@ -19,7 +19,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.episode_length = 400  # 300 mm of path at up to 10 mm/s, with room to steer
     c.bar_size_m = (0.06, 0.40, 0.06)  # original: depth (along the push), length, height
     c.bar_mass_kg = (0.4, 0.8)  # original: U(0.4, 0.8)
-    c.path_types = ("linear", "sinusoidal")  # each episode draws one
+    c.path_types = ("linear", "sinusoidal")  # each training episode draws one
+    c.eval_tests_per_path = 10  # paper: 20 tests, 10 for each type of path (evaluation takes them in turn)
     c.linear_slope = (-0.28, 0.28)  # paper: y = k x, k in this range
     c.sine_amplitude_m = (-0.020, 0.020)  # paper: y = a sin(x / 50 mm)
     c.sine_period_m = 0.050  # the paper's 50 mm (x / 50 in mm)
@@ -56,6 +57,9 @@ def bi_push_reward(p_goal, p_obj, th_goal, th_obj, th_e, scales):
     return sum(scales[k] * v for k, v in terms.items()), terms
 
 
+PATH_KINDS = {"linear": 0, "sinusoidal": 1}  # path_kind in an episode's info
+
+
 def path_y(x, kind, param, period):
     """The goal path y(x): kind 0 linear (param = slope k), 1 sinusoidal (param = amplitude a)."""
     return jnp.where(kind == 0, param * x, param * jnp.sin(x / period))
@@ -68,15 +72,36 @@ def path_angle(x, kind, param, period):
 
 
 def distance_to_path(p, kind, param, period, x_range, n: int = 256):
-    """Distance (m) from point p (2,) to the path, by dense sampling of the path over x_range."""
+    """Distance (m) from point p (2,) to the path over x_range, as the path's n-point polyline. Segments,
+    not points: the nearest of 256 points is up to 0.75 mm too far at the path (1.5 mm apart); the
+    polyline's chords lie within 0.002 mm of the sine (curvature ≤ a / period² = 8 /m)."""
     xs = jnp.linspace(x_range[0], x_range[1], n)
     pts = jnp.stack([xs, path_y(xs, kind, param, period)], -1)
-    return jnp.min(jnp.linalg.norm(pts - p, axis=-1))
+    a, ab = pts[:-1], pts[1:] - pts[:-1]
+    t = jnp.clip(jnp.sum((p - a) * ab, -1) / jnp.sum(ab * ab, -1), 0.0, 1.0)
+    return jnp.min(jnp.linalg.norm(a + t[:, None] * ab - p, axis=-1))
 
 
 class BiPush(BiTouchEnv):
     task = "bi_push"
-    eval_metrics = ("trajectory_error_mm", "goals_reached", "success")
+    eval_metrics = ("trajectory_error_mm", "goals_reached", "success", "sinusoidal_path")
+    eval_groups = ("sinusoidal_path", "trajectory_error_mm")  # the error for each type of path (0: linear)
+
+    def __init__(self, config: ml_collections.ConfigDict):
+        unknown = set(config.path_types) - set(PATH_KINDS)
+        if not config.path_types or unknown:
+            raise ValueError(f"path_types must be some of {tuple(PATH_KINDS)}, got {tuple(config.path_types)}")
+        if config.eval_tests_per_path < 1:
+            raise ValueError(f"eval_tests_per_path must be positive, got {config.eval_tests_per_path}")
+        super().__init__(config)
+
+    @property
+    def eval_episodes(self) -> int:
+        return len(self.config.path_types) * self.config.eval_tests_per_path
+
+    def eval_reset(self, rng, episode_index):
+        """reset(rng) with the path type taken in turn (the paper's 10 tests of each) instead of drawn."""
+        return self.reset(rng, path_index=episode_index % len(self.config.path_types))
 
     def scene_objects(self):
         c = self.config
@@ -96,11 +121,13 @@ class BiPush(BiTouchEnv):
         ys = path_y(xs, info["path_kind"], info["path_param"], c.sine_period_m)
         return jnp.stack([xs, ys], -1), path_angle(xs, info["path_kind"], info["path_param"], c.sine_period_m)
 
-    def reset_task(self, rng, obj):
+    def reset_task(self, rng, obj, path_index=None):
         c = self.config
         k_kind, k_param = jax.random.split(rng)
-        kinds = jnp.array([{"linear": 0, "sinusoidal": 1}[t] for t in c.path_types])
-        kind = kinds[jax.random.randint(k_kind, (), 0, len(kinds))]
+        kinds = jnp.array([PATH_KINDS[t] for t in c.path_types])
+        if path_index is None:
+            path_index = jax.random.randint(k_kind, (), 0, len(kinds))
+        kind = kinds[path_index]
         slope = jax.random.uniform(k_param, (), minval=c.linear_slope[0], maxval=c.linear_slope[1])
         amp = jax.random.uniform(k_param, (), minval=c.sine_amplitude_m[0], maxval=c.sine_amplitude_m[1])
         param = jnp.where(kind == 0, slope, amp)
@@ -148,5 +175,5 @@ class BiPush(BiTouchEnv):
         metrics = dict(terms)
         metrics.update(trajectory_error_mm=error_sum / n * 1000.0, path_error_mm=error * 1000.0,
                        goals_reached=goal_index.astype(jnp.float32),
-                       success=success.astype(jnp.float32))
+                       success=success.astype(jnp.float32), sinusoidal_path=info["path_kind"].astype(jnp.float32))
         return reward, done, metrics, info
