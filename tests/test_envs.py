@@ -301,7 +301,7 @@ def test_bi_push_evaluation_takes_the_two_path_types_in_turn():
             envs.make("bi_push", image_size=8, **bad)
 
 
-def test_reset_takes_no_step_and_keeps_the_task_info_keys():
+def test_bi_gather_reset_takes_no_step_and_a_task_step_must_keep_the_info_keys():
     env, reset, step = compiled("bi_gather")
     state = reset(jax.random.split(jax.random.PRNGKey(12), N))
     assert np.all(np.asarray(state.info["t"]) == 0) and np.all(np.asarray(state.info["success_step"]) == -1)
