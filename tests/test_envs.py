@@ -265,6 +265,7 @@ def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_the_gai
         last = np.asarray(jax.vmap(lambda i: env.goals(i)[0][-1])(state.info))
         gain = np.linalg.norm(last - before, axis=1) - np.linalg.norm(last - after, axis=1)
         assert np.allclose(np.asarray(state.metrics["progress"]), gain, atol=1e-6)
+        assert np.allclose(np.asarray(state.metrics["path_error"]), -errors[-1] / 1000.0, atol=1e-7)
     assert np.allclose(np.asarray(state.metrics["trajectory_error_mm"]), np.mean(errors, axis=0), atol=1e-3)
     assert np.all(np.asarray(state.metrics["progress"]) > 0)  # pushed forward, towards the last goal
 
@@ -299,6 +300,25 @@ def test_bi_push_evaluation_takes_the_two_path_types_in_turn():
     for bad in (dict(eval_tests_per_path=0), dict(path_types=("circle",)), dict(path_types=())):
         with pytest.raises(ValueError, match="eval_tests_per_path|path_types"):
             envs.make("bi_push", image_size=8, **bad)
+
+
+def test_bi_push_goal_in_the_tcp_frame_is_ahead_and_to_the_side_of_the_pair():
+    env = envs.make("bi_push", image_size=8, goal_in_tcp_frame=True)
+    c, yaw = env.config, np.deg2rad(30.0)
+    # Both TCPs yawed 30°, their midpoint at (-0.30, 0.01) m (task frame); goal 1 of the line y = 0.1 x.
+    tcp_task = jnp.array([[-0.30, 0.11, 0.03, yaw], [-0.30, -0.09, 0.03, yaw]])
+    info = dict(path_kind=jnp.int32(0), path_param=jnp.float32(0.1), goal_index=jnp.int32(0),
+                target=tcp_task + jnp.array([*env._origin, 0.0]))
+    obs = np.asarray(env.goal_obs(info))
+    gx = c.path_x_m[0] + c.goal_spacing_m  # -0.255 m
+    d = np.array([gx + 0.30, 0.1 * gx - 0.01])
+    ahead, side = np.cos(yaw) * d[0] + np.sin(yaw) * d[1], -np.sin(yaw) * d[0] + np.cos(yaw) * d[1]
+    tangent = np.arctan(0.1)
+    np.testing.assert_allclose(obs[:4], [gx, 0.1 * gx, np.cos(tangent), np.sin(tangent)], atol=1e-6)
+    np.testing.assert_allclose(obs[4:], [ahead, side, np.cos(tangent - yaw), np.sin(tangent - yaw)], atol=1e-6)
+    assert ahead > 0 and side < 0  # the goal is ahead of the pair and, the pair yawed left of it, to its right
+    assert env.goal_obs(dict(info, goal_index=jnp.int32(3))).shape == (8,)
+    assert envs.make("bi_push", image_size=8).goal_obs(info).shape == (4,)
 
 
 def test_bi_gather_reset_takes_no_step_and_a_task_step_must_keep_the_info_keys():
@@ -644,8 +664,6 @@ def test_bi_lift_sensors_start_within_the_indentation_range_of_the_end_faces():
 
 
 def test_the_cpu_copy_of_a_reset_state_has_the_episodes_object_and_no_mujoco_warning():
-    import mujoco
-
     env, reset, _ = compiled("bi_reorient")
     state = jax.tree.map(lambda x: x[0], reset(jax.random.split(jax.random.PRNGKey(5), N)))
     model, data = env.to_mujoco(state)  # what evaluate --video renders

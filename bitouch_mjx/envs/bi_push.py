@@ -29,6 +29,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.goal_spacing_m = 0.025  # ... 25 mm apart along x
     c.goal_tolerance_m = 0.025  # a goal counts as reached within this distance
     c.max_path_error_m = 0.10  # further from the path than this ends the episode
+    # Not in the paper: the goal also in the frame of the commanded TCP pair (ahead, to the side, the
+    # tangent against the pair's heading), which a robot knows as well as the goal itself.
+    c.goal_in_tcp_frame = False
     c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
         position=2.0,  # w1: bar centre to the current goal, per m
         orientation=1.0,  # w2: bar yaw to the goal's path tangent, S(θg, θo)
@@ -42,6 +45,8 @@ def default_config() -> ml_collections.ConfigDict:
         # runs stalled at 2-5 of 12 goals over 2.4 M steps; at 100 the training episodes reached 9.2 goals
         # and 54 % success after 0.2 M (CPU, 32 envs).
         progress=100.0,
+        # Not in the paper: per m of the bar centre's distance from the path (the evaluated error itself).
+        path_error=0.0,
     )))
     return c
 
@@ -150,7 +155,15 @@ class BiPush(BiTouchEnv):
     def goal_obs(self, info):
         p, th = self.goals(info)
         i = jnp.minimum(info["goal_index"], self.config.n_goals - 1)
-        return jnp.array([p[i, 0], p[i, 1], jnp.cos(th[i]), jnp.sin(th[i])])
+        absolute = jnp.array([p[i, 0], p[i, 1], jnp.cos(th[i]), jnp.sin(th[i])])
+        if not self.config.goal_in_tcp_frame:
+            return absolute
+        tcp = self.task_frame(info["target"])
+        yaw = jnp.arctan2(jnp.sin(tcp[:, 3]).sum(), jnp.cos(tcp[:, 3]).sum())
+        d = p[i] - tcp[:, :2].mean(0)
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        relative = jnp.array([c * d[0] + s * d[1], c * d[1] - s * d[0], jnp.cos(th[i] - yaw), jnp.sin(th[i] - yaw)])
+        return jnp.concatenate([absolute, relative])
 
     def task_step(self, data, info, tcp):
         c = self.config
@@ -167,7 +180,10 @@ class BiPush(BiTouchEnv):
         error = distance_to_path(p_obj, info["path_kind"], info["path_param"], c.sine_period_m,
                                  (c.path_x_m[0], c.path_x_m[1] + 0.05))
         terms["progress"] = distance_progress(goals_p[-1], info["p_prev"], p_obj)
-        reward = reward + c.reward_config.scales.progress * terms["progress"] + c.reward_config.scales.goal * reached
+        terms["path_error"] = -error
+        scales = c.reward_config.scales
+        reward = reward + scales.progress * terms["progress"] + scales.path_error * terms["path_error"] \
+            + scales.goal * reached
         done = success | (error > c.max_path_error_m)
         # The paper's trajectory error: the bar's mean distance from the path over the episode so far.
         error_sum, n = info["error_sum"] + error, info["error_steps"] + 1.0
