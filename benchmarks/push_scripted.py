@@ -37,7 +37,7 @@ def main():
         overrides = cli.env_overrides("bi_push", args.settings)
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
-    env = envs.make("bi_push", **dict(dict(tactile_enabled=False), **overrides))
+    env = envs.make("bi_push", **{"tactile_enabled": False, **overrides})
     c = env.config
 
     def policy(state):
