@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bitouch_mjx import envs
-from bitouch_mjx.envs.bi_push import path_y
+from bitouch_mjx.envs.bi_push import PATH_KINDS, path_y
 from bitouch_mjx.envs.geometry import nearest_face_angle, wrap_angle
 from bitouch_mjx.ppo import cli, driver
 
@@ -29,6 +29,9 @@ def main():
     p.add_argument("--turn-gain", type=float, default=8.0, help="speed difference (actions) per rad of heading error")
     p.add_argument("--yaw-gain", type=float, default=4.0, help="turn action per rad between a sensor and the bar")
     p.add_argument("--look-ahead", type=float, default=0.06, help="m along x from the bar's centre")
+    p.add_argument("--proprio-only", action="store_true",
+                   help="estimate the bar's pose from the measured TCPs, as the policy must (no tactile)")
+    p.add_argument("--per-episode", action="store_true", help="print each episode's path and result")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     if args.look_ahead <= 0:
@@ -42,12 +45,16 @@ def main():
 
     def policy(state):
         bar = env.object_poses(state.pipeline_state)[0]
+        tcp = env.measured_tcp(state.pipeline_state)
+        if args.proprio_only:  # the bar's back face lies along the sensors' tips, its centre half a depth ahead
+            tyaw = jnp.arctan2(jnp.sin(tcp[:, 3]).sum(), jnp.cos(tcp[:, 3]).sum())
+            centre = tcp[:, :2].mean(0) + c.bar_size_m[0] / 2 * jnp.array([jnp.cos(tyaw), jnp.sin(tyaw)])
+            bar = jnp.array([centre[0], centre[1], 0.0, tyaw])
         ahead = bar[0] + args.look_ahead
         aim = path_y(ahead, state.info["path_kind"], state.info["path_param"], c.sine_period_m)
         heading = jnp.arctan2(aim - bar[1], args.look_ahead)
         yaw = nearest_face_angle(bar[3], heading, faces=2)
         error = wrap_angle(heading - yaw)
-        tcp = env.measured_tcp(state.pipeline_state)
         side = (tcp[:, :2] - bar[:2]) @ jnp.array([-jnp.sin(yaw), jnp.cos(yaw)])  # + on the bar's left
         forward = args.speed - args.turn_gain * error * side / jnp.max(jnp.abs(side))
         turn = args.yaw_gain * wrap_angle(yaw - tcp[:, 3]) + 0.5 * args.turn_gain * error
@@ -67,6 +74,10 @@ def main():
     print(f"bi_push scripted (speed {args.speed}, turn gain {args.turn_gain}, look-ahead {args.look_ahead} m): "
           f"trajectory error {err.mean():.2f} ± {err.std():.2f} mm over {n} episodes, "
           f"whole path {final['success'].sum():.0f}/{n}, goals {final['goals_reached'].mean():.1f}")
+    if args.per_episode:
+        for i in range(n):
+            print(f"  episode {i}: {list(PATH_KINDS)[kind[i]]} {float(state.info['path_param'][i]):+.3f}, "
+                  f"{err[i]:.2f} mm, goals {final['goals_reached'][i]:.0f}")
     for name, k in (("linear", 0), ("sinusoidal", 1)):
         if (kind == k).any():
             print(f"  {name}: {err[kind == k].mean():.2f} ± {err[kind == k].std():.2f} mm, "

@@ -252,7 +252,7 @@ def test_bi_push_scripted_push_moves_bar_forward():
     assert np.allclose(np.asarray(state.metrics["position"]), -np.linalg.norm(goal2 - p1, axis=1), atol=1e-4)
 
 
-def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_the_gain():
+def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_and_approach_the_gains():
     env, reset, _ = compiled("bi_push")
     state = reset(jax.random.split(jax.random.PRNGKey(5), N))
     assert np.all(np.asarray(state.info["error_steps"]) == 0)  # the start pose is no sample: no step yet
@@ -266,6 +266,9 @@ def test_bi_push_trajectory_error_is_the_mean_path_distance_and_progress_the_gai
         gain = np.linalg.norm(last - before, axis=1) - np.linalg.norm(last - after, axis=1)
         assert np.allclose(np.asarray(state.metrics["progress"]), gain, atol=1e-6)
         assert np.allclose(np.asarray(state.metrics["path_error"]), -errors[-1] / 1000.0, atol=1e-7)
+        # The approach is the step's fall in path distance (from 0: the bar starts on the path).
+        previous = errors[-2] if len(errors) > 1 else np.zeros_like(errors[-1])
+        assert np.allclose(np.asarray(state.metrics["path_approach"]), (previous - errors[-1]) / 1000.0, atol=1e-7)
     assert np.allclose(np.asarray(state.metrics["trajectory_error_mm"]), np.mean(errors, axis=0), atol=1e-3)
     assert np.all(np.asarray(state.metrics["progress"]) > 0)  # pushed forward, towards the last goal
 

@@ -47,6 +47,9 @@ def default_config() -> ml_collections.ConfigDict:
         progress=100.0,
         # Not in the paper: per m of the bar centre's distance from the path (the evaluated error itself).
         path_error=0.0,
+        # Not in the paper: per m the bar's distance from the path shrinks in a step (a potential, so it
+        # pays for steering at once, where path_error pays tens of steps later, and creeping earns nothing).
+        path_approach=0.0,
     )))
     return c
 
@@ -149,7 +152,8 @@ class BiPush(BiTouchEnv):
         tcp_xy = jnp.array([x0, y0]) - (half[0] + 0.002) * back + offs[:, None] * side
         target = rest.at[:, :2].set(tcp_xy).at[:, 3].set(yaw0)
         info = dict(path_kind=kind, path_param=param, goal_index=jnp.zeros((), jnp.int32),
-                    p_prev=jnp.array([x0, y0]), error_sum=jnp.zeros(()), error_steps=jnp.zeros(()))
+                    p_prev=jnp.array([x0, y0]), error_prev=jnp.zeros(()), error_sum=jnp.zeros(()),
+                    error_steps=jnp.zeros(()))
         return pose, target, info
 
     def goal_obs(self, info):
@@ -181,13 +185,15 @@ class BiPush(BiTouchEnv):
                                  (c.path_x_m[0], c.path_x_m[1] + 0.05))
         terms["progress"] = distance_progress(goals_p[-1], info["p_prev"], p_obj)
         terms["path_error"] = -error
+        terms["path_approach"] = info["error_prev"] - error
         scales = c.reward_config.scales
         reward = reward + scales.progress * terms["progress"] + scales.path_error * terms["path_error"] \
-            + scales.goal * reached
+            + scales.path_approach * terms["path_approach"] + scales.goal * reached
         done = success | (error > c.max_path_error_m)
         # The paper's trajectory error: the bar's mean distance from the path over the episode so far.
         error_sum, n = info["error_sum"] + error, info["error_steps"] + 1.0
-        info = dict(info, goal_index=goal_index, p_prev=p_obj, error_sum=error_sum, error_steps=n)
+        info = dict(info, goal_index=goal_index, p_prev=p_obj, error_prev=error, error_sum=error_sum,
+                    error_steps=n)
         metrics = dict(terms)
         metrics.update(trajectory_error_mm=error_sum / n * 1000.0, path_error_mm=error * 1000.0,
                        goals_reached=goal_index.astype(jnp.float32),
