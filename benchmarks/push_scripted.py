@@ -3,6 +3,7 @@ a test), on evaluate's episodes (the paper's 20 tests, the path types in turn):
 
     python benchmarks/push_scripted.py                 # pure pursuit of the path point 60 mm ahead
     python benchmarks/push_scripted.py --turn-gain 0   # both sensors at one speed: the bar keeps its heading
+    python benchmarks/push_scripted.py --proprio-only  # the bar's pose guessed from the TCPs, as a policy sees
 
 Pure pursuit: the bar should head for the path point `--look-ahead` ahead of its centre; the sensor on the
 outside of the turn pushes faster than the other by `--turn-gain` x the heading error (rad) x its share of
