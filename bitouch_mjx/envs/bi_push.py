@@ -47,8 +47,10 @@ def default_config() -> ml_collections.ConfigDict:
         progress=100.0,
         # Not in the paper: per m of the bar centre's distance from the path (the evaluated error itself).
         path_error=0.0,
-        # Not in the paper: per m the bar's distance from the path shrinks in a step (a potential, so it
-        # pays for steering at once, where path_error pays tens of steps later, and creeping earns nothing).
+        # Not in the paper: per m the bar's distance from the path shrinks in a step. It pays for steering
+        # at once, where path_error pays tens of steps later; discounted by gamma it also charges
+        # (1 - gamma) x this per m off the path each step, so too much of it makes the policy creep
+        # (CPU, 32 envs, 614 k steps: at 300 one seed of two crept, at 1000 it did; docs/results.md).
         path_approach=0.0,
     )))
     return c
