@@ -19,7 +19,7 @@ import numpy as np
 
 from bitouch_mjx import envs
 from bitouch_mjx.envs.bi_push import PATH_KINDS, path_y
-from bitouch_mjx.envs.geometry import nearest_face_angle, wrap_angle
+from bitouch_mjx.envs.geometry import mean_angle, nearest_face_angle, unit, wrap_angle
 from bitouch_mjx.ppo import cli, driver
 
 
@@ -48,8 +48,8 @@ def main():
         bar = env.object_poses(state.pipeline_state)[0]
         tcp = env.measured_tcp(state.pipeline_state)
         if args.proprio_only:  # the bar's back face lies along the sensors' tips, its centre half a depth ahead
-            tyaw = jnp.arctan2(jnp.sin(tcp[:, 3]).sum(), jnp.cos(tcp[:, 3]).sum())
-            centre = tcp[:, :2].mean(0) + c.bar_size_m[0] / 2 * jnp.array([jnp.cos(tyaw), jnp.sin(tyaw)])
+            tyaw = mean_angle(tcp[:, 3])
+            centre = tcp[:, :2].mean(0) + c.bar_size_m[0] / 2 * unit(tyaw)
             bar = jnp.array([centre[0], centre[1], 0.0, tyaw])
         ahead = bar[0] + args.look_ahead
         aim = path_y(ahead, state.info["path_kind"], state.info["path_param"], c.sine_period_m)

@@ -10,7 +10,8 @@ import ml_collections
 import numpy as np
 
 from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
-from bitouch_mjx.envs.geometry import cosine_distance, distance_progress, nearest_face_angle
+from bitouch_mjx.envs.geometry import (cosine_distance, distance_progress, mean_angle, nearest_face_angle, rotate2d,
+                                       unit)
 from bitouch_mjx.models.scene import ObjectSpec
 
 
@@ -165,11 +166,9 @@ class BiPush(BiTouchEnv):
         if not self.config.goal_in_tcp_frame:
             return absolute
         tcp = self.task_frame(info["target"])
-        yaw = jnp.arctan2(jnp.sin(tcp[:, 3]).sum(), jnp.cos(tcp[:, 3]).sum())
-        d = p[i] - tcp[:, :2].mean(0)
-        c, s = jnp.cos(yaw), jnp.sin(yaw)
-        relative = jnp.array([c * d[0] + s * d[1], c * d[1] - s * d[0], jnp.cos(th[i] - yaw), jnp.sin(th[i] - yaw)])
-        return jnp.concatenate([absolute, relative])
+        yaw = mean_angle(tcp[:, 3])
+        ahead_side = rotate2d(p[i] - tcp[:, :2].mean(0), -yaw)
+        return jnp.concatenate([absolute, ahead_side, unit(th[i] - yaw)])
 
     def task_step(self, data, info, tcp):
         c = self.config

@@ -26,6 +26,11 @@ def rotate2d(v, angle):
     return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
 
 
+def mean_angle(angles):
+    """The circular mean of angles (rad) along the last axis."""
+    return jnp.arctan2(jnp.sin(angles).sum(-1), jnp.cos(angles).sum(-1))
+
+
 def unit(angle):
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
 
