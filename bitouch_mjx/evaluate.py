@@ -47,9 +47,12 @@ def replaced_key_notes(env, set_keys) -> list[str]:
 
 
 def eval_overrides(run_config: dict, settings, nominal: bool = False) -> dict:
-    """The env overrides that evaluate uses for a run: the training run's (less its randomisation when
-    `nominal`), then the `--set` pairs. Raises cli.UsageError or driver.ConfigError for a bad key or value."""
-    base = dict(run_config.get("env_overrides", {}))
+    """The env overrides that evaluate uses for a run: the training run's (checkpoint.run_env_overrides; less
+    its randomisation when `nominal`), then the `--set` pairs. Raises cli.UsageError or driver.ConfigError
+    for a bad key or value."""
+    from bitouch_mjx.ppo import checkpoint
+
+    base = checkpoint.run_env_overrides(run_config)
     if nominal:
         base.pop("randomise", None)
     return cli.env_overrides(run_config["task"], settings, base)

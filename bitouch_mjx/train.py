@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             ppo_cfg = ppo_config_lib.ppo_config(args.task, args.preset or "cpu")
         env_overrides = {}
         if restored_config is not None:
-            env_overrides = _continue_curriculum(dict(restored_config.get("env_overrides", {})), restored_config)
+            env_overrides = _continue_curriculum(checkpoint.run_env_overrides(restored_config), restored_config)
             with ppo_cfg.unlocked():
                 ppo_cfg.env = {}
         for key in ("num_envs", "num_timesteps", "seed", "max_minutes"):

@@ -141,6 +141,31 @@ def test_train_resumes_a_lone_checkpoint_into_a_new_run_dir_with_its_task(tmp_pa
     assert logdir.parent == Path("runs") and logdir.name.startswith("bi_push-")
 
 
+def test_an_older_run_keeps_the_observation_it_was_trained_with_after_the_default_changed(tmp_path, capsys,
+                                                                                            monkeypatch):
+    from bitouch_mjx.ppo import driver
+
+    # A bi_push run from before the goal in the TCP pair's frame became the default: its overrides do not
+    # name the key, its saved env config says it was off. Evaluation and a resumed run keep it off.
+    lone = _fake_checkpoint(tmp_path / "policy", 5000)
+    config = json.loads((lone / "config.json").read_text())
+    config["env_overrides"].pop("goal_in_tcp_frame", None)
+    config["env_config"]["goal_in_tcp_frame"] = False
+    (lone / "config.json").write_text(json.dumps(config))
+    assert evaluate.eval_overrides(config, [])["goal_in_tcp_frame"] is False
+    assert evaluate.eval_overrides(config, [("goal_in_tcp_frame", "true")])["goal_in_tcp_frame"] is True
+    seen = []
+
+    def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
+        seen.append(env_overrides)
+        raise driver.ConfigError("stop here")
+
+    monkeypatch.setattr(driver, "train", fake_train)
+    code, _ = _run_in_process(train.main, ["--resume", str(lone), "--logdir", str(tmp_path / "run"),
+                                           "--no-progress"], capsys)
+    assert code == 2 and seen[-1]["goal_in_tcp_frame"] is False
+
+
 @pytest.mark.parametrize("text", ["{", '{"task": "bi_push"}'], ids=["not-json", "no-run-keys"])
 def test_a_broken_checkpoint_config_is_one_line_for_train_and_evaluate(text, tmp_path, capsys):
     ckpt = tmp_path / "ckpt"

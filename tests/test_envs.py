@@ -233,6 +233,32 @@ def test_bi_push_path_ranges_and_goal_advance():
     assert float(m["goals_reached"]) == 3
 
 
+def test_bi_push_training_starts_along_the_path_and_evaluation_at_its_first_x():
+    env = envs.make("bi_push", image_size=8, start_goal_max=6)
+    c = env.config
+    obj = env.sample_objects(jax.random.PRNGKey(0))
+    draw = jax.jit(jax.vmap(lambda k: env.reset_task(k, obj)))
+    poses, target, info = draw(jax.random.split(jax.random.PRNGKey(1), 64))
+    j = np.asarray(info["goal_index"])
+    assert j.min() == 0 and j.max() == 6 and len(set(j.tolist())) == 7
+    # The bar sits on the path 25 mm behind goal j (the next to reach), the sensors 32 mm behind its centre.
+    x = np.asarray(poses[:, 0, 0])
+    assert np.allclose(x, c.path_x_m[0] + 0.025 * j, atol=1e-6)
+    y = np.asarray(bi_push.path_y(x, info["path_kind"], info["path_param"], c.sine_period_m))
+    assert np.allclose(np.asarray(poses[:, 0, 1]), y, atol=1e-6)
+    yaw = np.asarray(target[:, :, 3])
+    back = np.asarray(poses[:, :, :2]) - np.asarray(target[:, :, :2])
+    ahead = back[..., 0] * np.cos(yaw) + back[..., 1] * np.sin(yaw)
+    assert np.allclose(ahead, 0.032, atol=1e-5)
+    # The paper's protocol starts every test at x = -280 mm, the path types in turn.
+    seen = []
+    env.reset = lambda rng, **kw: seen.append(kw)
+    env.eval_reset(jax.random.PRNGKey(2), 3)
+    assert seen == [dict(path_index=1, start_goal=0)]
+    with pytest.raises(ValueError, match="start_goal_max"):
+        envs.make("bi_push", start_goal_max=12)
+
+
 def test_bi_push_scripted_push_moves_bar_forward():
     env, reset, _ = compiled("bi_push")
     state = reset(jax.random.split(jax.random.PRNGKey(4), N))

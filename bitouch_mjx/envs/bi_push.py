@@ -30,9 +30,14 @@ def default_config() -> ml_collections.ConfigDict:
     c.goal_spacing_m = 0.025  # ... 25 mm apart along x
     c.goal_tolerance_m = 0.025  # a goal counts as reached within this distance
     c.max_path_error_m = 0.10  # further from the path than this ends the episode
+    # Not in the paper: a training episode starts at a goal index drawn from 0 to this (the bar on the path
+    # there), so that the path's far half is trained on from the first updates; evaluation starts at goal 0.
+    # Without it one seed of two stopped pushing after 6-7 of 12 goals, with it both pushed 17 of the 20
+    # tests' whole paths (CPU, 32 envs, 614 k steps, path_approach 300; docs/results.md).
+    c.start_goal_max = 6
     # Not in the paper: the goal also in the frame of the commanded TCP pair (ahead, to the side, the
     # tangent against the pair's heading), which a robot knows as well as the goal itself.
-    c.goal_in_tcp_frame = False
+    c.goal_in_tcp_frame = True
     c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
         position=2.0,  # w1: bar centre to the current goal, per m
         orientation=1.0,  # w2: bar yaw to the goal's path tangent, S(θg, θo)
@@ -50,9 +55,9 @@ def default_config() -> ml_collections.ConfigDict:
         path_error=0.0,
         # Not in the paper: per m the bar's distance from the path shrinks in a step. It pays for steering
         # at once, where path_error pays tens of steps later; discounted by gamma it also charges
-        # (1 - gamma) x this per m off the path each step, so too much of it makes the policy creep
-        # (CPU, 32 envs, 614 k steps: at 300 one seed of two crept, at 1000 it did; docs/results.md).
-        path_approach=0.0,
+        # (1 - gamma) x this per m off the path each step. At 300 a CPU run (32 envs, 614 k steps) read
+        # 9.6 mm on the 20 tests; at 1000 the policy stopped pushing halfway (docs/results.md).
+        path_approach=300.0,
     )))
     return c
 
@@ -104,6 +109,8 @@ class BiPush(BiTouchEnv):
             raise ValueError(f"path_types must be some of {tuple(PATH_KINDS)}, got {tuple(config.path_types)}")
         if config.eval_tests_per_path < 1:
             raise ValueError(f"eval_tests_per_path must be positive, got {config.eval_tests_per_path}")
+        if not 0 <= config.start_goal_max < config.n_goals:
+            raise ValueError(f"start_goal_max must be in [0, {config.n_goals - 1}], got {config.start_goal_max}")
         super().__init__(config)
 
     @property
@@ -112,7 +119,7 @@ class BiPush(BiTouchEnv):
 
     def eval_reset(self, rng, episode_index):
         """reset(rng) with the path type taken in turn (the paper's 10 tests of each) instead of drawn."""
-        return self.reset(rng, path_index=episode_index % len(self.config.path_types))
+        return self.reset(rng, path_index=episode_index % len(self.config.path_types), start_goal=0)
 
     def scene_objects(self):
         c = self.config
@@ -132,8 +139,10 @@ class BiPush(BiTouchEnv):
         ys = path_y(xs, info["path_kind"], info["path_param"], c.sine_period_m)
         return jnp.stack([xs, ys], -1), path_angle(xs, info["path_kind"], info["path_param"], c.sine_period_m)
 
-    def reset_task(self, rng, obj, path_index=None):
+    def reset_task(self, rng, obj, path_index=None, start_goal=None):
         c = self.config
+        if start_goal is None:  # its own key (folded in) keeps the path draws as they are without it
+            start_goal = jax.random.randint(jax.random.fold_in(rng, 0x5A), (), 0, c.start_goal_max + 1)
         k_kind, k_param = jax.random.split(rng)
         kinds = jnp.array([PATH_KINDS[t] for t in c.path_types])
         if path_index is None:
@@ -142,7 +151,7 @@ class BiPush(BiTouchEnv):
         slope = jax.random.uniform(k_param, (), minval=c.linear_slope[0], maxval=c.linear_slope[1])
         amp = jax.random.uniform(k_param, (), minval=c.sine_amplitude_m[0], maxval=c.sine_amplitude_m[1])
         param = jnp.where(kind == 0, slope, amp)
-        x0 = c.path_x_m[0]
+        x0 = c.path_x_m[0] + c.goal_spacing_m * start_goal
         y0 = path_y(x0, kind, param, c.sine_period_m)
         yaw0 = path_angle(x0, kind, param, c.sine_period_m)
         half = obj.size[0]
@@ -154,7 +163,7 @@ class BiPush(BiTouchEnv):
         offs = rest[:, 1] - rest[:, 1].mean()
         tcp_xy = jnp.array([x0, y0]) - (half[0] + 0.002) * back + offs[:, None] * side
         target = rest.at[:, :2].set(tcp_xy).at[:, 3].set(yaw0)
-        info = dict(path_kind=kind, path_param=param, goal_index=jnp.zeros((), jnp.int32),
+        info = dict(path_kind=kind, path_param=param, goal_index=jnp.asarray(start_goal, jnp.int32),
                     p_prev=jnp.array([x0, y0]), error_prev=jnp.zeros(()), error_sum=jnp.zeros(()),
                     error_steps=jnp.zeros(()))
         return pose, target, info

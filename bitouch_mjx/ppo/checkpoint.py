@@ -36,6 +36,10 @@ CHECKPOINTS_DIR = "checkpoints"
 _STEP_DIR = re.compile(r"^\d+$")
 _NETWORK_KEYS = ("task", "network", "observation_size", "action_size", "normalize_observations")
 RUN_KEYS = ("ppo", "env_config")  # what training and evaluation read besides the network
+# Env config keys that change what the policy observes. A run keeps its own value of each (its saved env
+# config's) where its overrides do not name it, so a later change of the default does not hand an older
+# policy an observation its network was not built for.
+OBSERVATION_KEYS = ("goal_in_tcp_frame",)
 
 
 class CheckpointError(ValueError):
@@ -109,6 +113,16 @@ def read_config(ckpt_dir: str | Path, also: tuple[str, ...] = ()) -> dict[str, A
     if missing:
         raise CheckpointError(f"{path} is not a run config (no {', '.join(missing)})")
     return config
+
+
+def run_env_overrides(run_config: dict[str, Any]) -> dict[str, Any]:
+    """The env overrides a run trained with, plus its saved value of each OBSERVATION_KEYS key."""
+    overrides = dict(run_config.get("env_overrides", {}))
+    saved = run_config.get("env_config", {})
+    for key in OBSERVATION_KEYS:
+        if key in saved and key not in overrides:
+            overrides[key] = saved[key]
+    return overrides
 
 
 def check_logdir(logdir: str | Path, restored_step: int | None) -> None:
