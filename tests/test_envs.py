@@ -218,7 +218,7 @@ def test_bi_push_path_ranges_and_goal_advance():
     kind, param = np.asarray(state.info["path_kind"]), np.asarray(state.info["path_param"])
     assert set(kind.tolist()) == {0, 1}
     assert np.all(np.abs(param[kind == 0]) <= 0.28) and np.all(np.abs(param[kind == 1]) <= 0.020)
-    info = info_of(state, 0)
+    info = dict(info_of(state, 0), goal_index=jnp.int32(0))  # training starts at a drawn goal: take goal 0
     goals, _ = env.goals(info)
     assert np.all(np.asarray(goals[:, 0]) >= c.path_x_m[0]) and np.all(np.asarray(goals[:, 0]) <= c.path_x_m[1])
     assert np.allclose(np.diff(np.asarray(goals[:, 0])), c.goal_spacing_m, atol=1e-6)
@@ -262,19 +262,20 @@ def test_bi_push_training_starts_along_the_path_and_evaluation_at_its_first_x():
 def test_bi_push_scripted_push_moves_bar_forward():
     env, reset, _ = compiled("bi_push")
     state = reset(jax.random.split(jax.random.PRNGKey(4), N))
-    goal = jax.vmap(lambda i: env.goals(i)[0][0])(state.info)
+    j = np.asarray(state.info["goal_index"])  # the goal it starts at (0 to start_goal_max)
+    goal = jax.vmap(lambda i: env.goals(i)[0][i["goal_index"]])(state.info)
     p0 = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
     state = rollout("bi_push", [[1.0, 0.0, 1.0, 0.0]] * 20, state)
     p1 = np.asarray(jax.vmap(env.object_poses)(state.pipeline_state)[:, 0, :2])
     dx = p1[:, 0] - p0[:, 0]
     # 2 s at 10 mm/s is 20 mm of TCP travel; the skins take up a few mm of it before the bar slides.
     assert np.all(dx > 0.008) and np.all(dx < 0.021), dx
-    # Nearer the first goal (25 mm ahead): the position reward -w1‖p_goal - p_obj‖ went up.
+    # Nearer the next goal (25 mm ahead): the position reward -w1‖p_goal - p_obj‖ went up.
     d0, d1 = np.linalg.norm(goal - p0, axis=1), np.linalg.norm(goal - p1, axis=1)
     assert np.all(d1 < d0 - 0.005), (d0, d1)
-    # Within the 25 mm tolerance of the first goal, so the bar now heads for the second one.
-    assert np.all(np.asarray(state.info["goal_index"]) == 1)
-    goal2 = jax.vmap(lambda i: env.goals(i)[0][1])(state.info)
+    # Within the 25 mm tolerance of that goal, so the bar now heads for the one after.
+    assert np.all(np.asarray(state.info["goal_index"]) == j + 1)
+    goal2 = jax.vmap(lambda i: env.goals(i)[0][i["goal_index"]])(state.info)
     assert np.allclose(np.asarray(state.metrics["position"]), -np.linalg.norm(goal2 - p1, axis=1), atol=1e-4)
 
 
@@ -332,7 +333,7 @@ def test_bi_push_evaluation_takes_the_two_path_types_in_turn():
 
 
 def test_bi_push_goal_in_the_tcp_frame_is_ahead_and_to_the_side_of_the_pair():
-    env = envs.make("bi_push", image_size=8, goal_in_tcp_frame=True)
+    env = envs.make("bi_push", image_size=8)  # the default since the twenty-fifth session
     c, yaw = env.config, np.deg2rad(30.0)
     # Both TCPs yawed 30°, their midpoint at (-0.30, 0.01) m (task frame); goal 1 of the line y = 0.1 x.
     tcp_task = jnp.array([[-0.30, 0.11, 0.03, yaw], [-0.30, -0.09, 0.03, yaw]])
@@ -347,7 +348,7 @@ def test_bi_push_goal_in_the_tcp_frame_is_ahead_and_to_the_side_of_the_pair():
     np.testing.assert_allclose(obs[4:], [ahead, side, np.cos(tangent - yaw), np.sin(tangent - yaw)], atol=1e-6)
     assert ahead > 0 and side < 0  # the goal is ahead of the pair and, the pair yawed left of it, to its right
     assert env.goal_obs(dict(info, goal_index=jnp.int32(3))).shape == (8,)
-    assert envs.make("bi_push", image_size=8).goal_obs(info).shape == (4,)
+    assert envs.make("bi_push", image_size=8, goal_in_tcp_frame=False).goal_obs(info).shape == (4,)
 
 
 def test_bi_gather_reset_takes_no_step_and_a_task_step_must_keep_the_info_keys():
