@@ -144,6 +144,21 @@ def test_bad_sizes_and_divisibility_are_config_errors():
         driver.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
 
 
+def test_a_saved_section_sets_only_its_keys_so_a_newer_scale_keeps_its_default():
+    # A run saved before bi_gather had its aim scale overrides reward_config.scales without it: resuming it
+    # (and setting the new scale) must keep the section's other keys and the new one's default.
+    saved = {"reward_config": {"scales": {"progress": 50.0, "gather": 2.0}}}
+    cfg = config.ppo_config("bi_gather")
+    _, full = driver.build_env_config("bi_gather", cfg, saved)
+    scales = full["reward_config"]["scales"]
+    assert scales["progress"] == 50.0 and scales["gather"] == 2.0 and scales["aim"] == 0.0
+    assert scales["subgoal"] == 1.0  # not named in the saved section: the default
+    overrides, full = driver.build_env_config("bi_gather", cfg, {**saved, "reward_config.scales.aim": "3"})
+    assert overrides["reward_config"]["scales"]["aim"] == 3.0 and full["reward_config"]["scales"]["progress"] == 50.0
+    with pytest.raises(driver.ConfigError, match="reward_config.scales has no config key 'nope'"):
+        driver.build_env_config("bi_gather", cfg, {"reward_config": {"scales": {"nope": 1.0}}})
+
+
 def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
     # 8 worlds sharing 64 contacts is 8 per world: 20 evaluation episodes need 160; 65 contacts round up to 9.
     train = {"impl": "warp", "warp_naconmax": 64, "image_size": 32}

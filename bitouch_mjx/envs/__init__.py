@@ -20,12 +20,12 @@ def default_config(name: str) -> ml_collections.ConfigDict:
     return _module(name).default_config()
 
 
-def _update(cfg: ml_collections.ConfigDict, overrides: Mapping, where: str):
+def update_config(cfg: ml_collections.ConfigDict, overrides: Mapping, where: str):
     for key, value in overrides.items():
         if key not in cfg:
             raise KeyError(f"{where} has no config key {key!r}")
         if isinstance(cfg[key], ml_collections.ConfigDict) and isinstance(value, Mapping):
-            _update(cfg[key], value, f"{where}.{key}")  # a section takes the keys given, keeps the rest
+            update_config(cfg[key], value, f"{where}.{key}")  # a section takes the keys given, keeps the rest
         else:
             cfg[key] = value
 
@@ -34,5 +34,5 @@ def make(name: str, config: ml_collections.ConfigDict | None = None, **overrides
     """Build a task env; `overrides` replace config keys, and a dict for a section (e.g.
     `randomise=dict(tip_friction=(0.8, 1.2))`) replaces only the keys it names. Unknown keys are an error."""
     cfg = default_config(name) if config is None else config.copy_and_resolve_references()
-    _update(cfg, overrides, name)
+    update_config(cfg, overrides, name)
     return getattr(_module(name), _CLASSES[name])(cfg)

@@ -33,6 +33,7 @@ import numpy as np
 from brax.envs.base import Env, State, Wrapper
 from brax.training.agents.ppo import train as brax_ppo
 
+from bitouch_mjx import envs
 from bitouch_mjx.envs.wrappers import wrap_for_training
 from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, evaluation, networks, registry
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
@@ -210,8 +211,10 @@ def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
         else:
             *parents, leaf = key.split(".")
             node = ppo_config_lib.get_path(env_cfg, ".".join(parents)) if parents else env_cfg
-            try:
-                node[leaf] = value
+            try:  # a section's mapping sets the keys it names: an old run's reward_config keeps newer scales
+                envs.update_config(node, {leaf: value}, ".".join([task, *parents]))
+            except KeyError as e:
+                raise ConfigError(f"unknown env config key: {e.args[0]}") from None
             except TypeError as e:
                 raise ConfigError(f"bad value for env key {key}: {e}") from None
         touched.append(key.split(".")[0])
