@@ -184,11 +184,6 @@ def test_bi_gather_rewards_and_gum_geometry():
                                             jnp.array([th_c, th_c + np.pi]), scales)
     assert t2["subgoal"] == pytest.approx(-2 * np.linalg.norm(b - a) / 11, abs=1e-6)
     assert t2["line_alignment"] == pytest.approx(0.0, abs=1e-6)
-    # aim: sensor 1 at (-0.14, 0) heading +x sees cube 2 at (0.1, 0.24): 45° off; sensor 2 at (0.14, 0),
-    # heading 170°, sees cube 1 at (-0.1, 0) dead ahead at 180°: 10° off (the wrap across ±π).
-    err = bi_gather.aim_error(jnp.array([[-0.1, 0.0], [0.1, 0.24]]), jnp.array([[-0.14, 0.0], [0.14, 0.0]]),
-                              jnp.array([0.0, np.deg2rad(170.0)]))
-    assert np.allclose(np.rad2deg(err), [45.0, 10.0], atol=1e-4)
 
 
 def test_bi_lift_reward_terms():

@@ -45,10 +45,6 @@ def default_config() -> ml_collections.ConfigDict:
         # and the GUM subgoal term jumps back by a point spacing each time a cube passes a point. At 20 per m
         # (0.02 a step at full speed) 0.45 M CPU steps learned nothing (0/20); at 100, as bi_push, 4/20.
         progress=100.0,
-        # Not in the paper: per rad each sensor's heading error toward the other cube shrinks in a step
-        # (aim_error). Without it the policy pushed straight ahead: with the cubes' sideways offset left,
-        # they passed each other; turning pays (in progress) only tens of steps later, past gamma's horizon.
-        aim=0.0,
     )))
     return c
 
@@ -72,12 +68,6 @@ def bi_gather_gum_reward(p_o, th_o, p_g, th_line, scales):
         line_alignment=-jnp.sum(cosine_distance(th_o, th_line)),
     )
     return sum(scales[k] * v for k, v in terms.items()), terms
-
-
-def aim_error(p_o, p_e, th_e):
-    """Each sensor's heading error toward the other cube, |θei - angle from sensor i to cube j| (rad), (2,)."""
-    to_other = p_o[::-1] - p_e
-    return jnp.abs(wrap_angle(th_e - jnp.arctan2(to_other[:, 1], to_other[:, 0])))
 
 
 def gum_points(a, b, n: int):
@@ -175,7 +165,7 @@ class BiGather(BiTouchEnv):
                     perturb_step=steps, perturb_count=count, perturb_force=force, perturb_dir=direction,
                     perturb_obj=which,
                     perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0),
-                    gap_prev=gap, gap_start=gap, aim_prev=aim_error(p_o, target[:, :2], target[:, 3]))
+                    gap_prev=gap, gap_start=gap)
         return pose, target, info
 
     def _line(self, p_o, p_tcp, info=None):
@@ -233,15 +223,12 @@ class BiGather(BiTouchEnv):
         distance = jnp.linalg.norm(p_o[0] - p_o[1])
         progress = info["gap_prev"] - distance
         success = distance < c.success_distance_m
-        aim = aim_error(p_o, tcp[:, :2], tcp[:, 3])
-        aim_gain = jnp.sum(info["aim_prev"] - aim)
-        scales = c.reward_config.scales
-        reward = reward + scales.success * success + scales.progress * progress + scales.aim * aim_gain
+        reward = reward + c.reward_config.scales.success * success + c.reward_config.scales.progress * progress
         fell = jnp.any(objs[:, 2] < -0.05)
         done = success | fell
         success_step = jnp.where((info["success_step"] < 0) & success, t.astype(jnp.float32), info["success_step"])
-        info = dict(info, t=t, gum=gum, success_step=success_step, gap_prev=distance, aim_prev=aim)
-        metrics = dict(terms, **gum_terms, progress=progress, aim=aim_gain, aim_error_deg=jnp.rad2deg(jnp.mean(aim)))
+        info = dict(info, t=t, gum=gum, success_step=success_step, gap_prev=distance)
+        metrics = dict(terms, **gum_terms, progress=progress)
         metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
                        steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
                        perturbations=info["perturbations"],
