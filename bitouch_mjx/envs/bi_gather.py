@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 
-from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
+from bitouch_mjx.envs.base import BiTouchEnv, common_config
 from bitouch_mjx.envs.geometry import cosine_distance, nearest_face_angle, wrap_angle
 from bitouch_mjx.models.scene import ObjectSpec
 
