@@ -145,16 +145,16 @@ def test_bad_sizes_and_divisibility_are_config_errors():
 
 
 def test_a_saved_section_sets_only_its_keys_so_a_newer_scale_keeps_its_default():
-    # A run saved before bi_gather had its aim scale overrides reward_config.scales without it: resuming it
-    # (and setting the new scale) must keep the section's other keys and the new one's default.
+    # A run saved before a scale existed overrides reward_config.scales without it: resuming it (and setting
+    # that scale) must keep the section's other keys and give the unnamed ones their defaults.
     saved = {"reward_config": {"scales": {"progress": 50.0, "gather": 2.0}}}
     cfg = config.ppo_config("bi_gather")
     _, full = driver.build_env_config("bi_gather", cfg, saved)
     scales = full["reward_config"]["scales"]
-    assert scales["progress"] == 50.0 and scales["gather"] == 2.0 and scales["aim"] == 0.0
-    assert scales["subgoal"] == 1.0  # not named in the saved section: the default
-    overrides, full = driver.build_env_config("bi_gather", cfg, {**saved, "reward_config.scales.aim": "3"})
-    assert overrides["reward_config"]["scales"]["aim"] == 3.0 and full["reward_config"]["scales"]["progress"] == 50.0
+    assert scales["progress"] == 50.0 and scales["gather"] == 2.0
+    assert scales["subgoal"] == 1.0 and scales["success"] == 0.0  # not named in the saved section: defaults
+    overrides, full = driver.build_env_config("bi_gather", cfg, {**saved, "reward_config.scales.success": "3"})
+    assert overrides["reward_config"]["scales"]["success"] == 3.0 and full["reward_config"]["scales"]["progress"] == 50.0
     with pytest.raises(driver.ConfigError, match="reward_config.scales has no config key 'nope'"):
         driver.build_env_config("bi_gather", cfg, {"reward_config": {"scales": {"nope": 1.0}}})
 
