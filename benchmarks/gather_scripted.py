@@ -2,6 +2,7 @@
 each sensor pushes at full speed and turns (at up to the yaw-rate limit) to head for the other cube.
 
     python benchmarks/gather_scripted.py --episodes 20 --gain 0.5 --set eval_perturbation_count=0,0
+    python benchmarks/gather_scripted.py --episodes 30 --proprio-only  # heads for the other TCP instead
 
 `--action` tries other action spaces than the task's (forward speed and turn, `steer`): `lateral` adds a
 sideways speed (TCP-frame x, y and turn; speed at most the task's limit), which pushes along the line
@@ -29,11 +30,15 @@ def main():
     p.add_argument("--seed", type=int, default=1000, help="as evaluate's default")
     p.add_argument("--gain", type=float, default=0.5, help="share of the heading error turned in a step")
     p.add_argument("--action", choices=("steer", "lateral", "paper"), default="steer")
+    p.add_argument("--proprio-only", action="store_true",
+                   help="steer toward the other sensor's TCP, not the other cube (what a policy can see)")
     p.add_argument("--lateral-gain", type=float, default=0.5, help="share of the sideways offset closed in a step")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     if args.episodes < 1:
         p.error("--episodes must be positive")
+    if args.proprio_only and args.action != "steer":
+        p.error("--proprio-only steers: it goes with --action steer")
     try:
         overrides = cli.env_overrides("bi_gather", args.settings)
     except (cli.UsageError, driver.ConfigError) as e:
@@ -47,7 +52,7 @@ def main():
     def policy(state):
         cubes = jax.vmap(env.object_poses)(state.pipeline_state)[:, :, :2]
         tcp = jax.vmap(env.measured_tcp)(state.pipeline_state)
-        other = cubes[:, ::-1]
+        other = tcp[:, ::-1, :2] if args.proprio_only else cubes[:, ::-1]
         if args.action == "steer":
             heading = jnp.arctan2(other[..., 1] - tcp[..., 1], other[..., 0] - tcp[..., 0])
             rz = jnp.clip(args.gain * wrap_angle(heading - tcp[..., 3]) / yaw_step, -1.0, 1.0)
@@ -84,7 +89,7 @@ def main():
         hit = (np.asarray(state.metrics["success"]) > 0) & (first < 0)
         first[hit] = t + 1
     steps = first[first > 0]
-    print(f"bi_gather scripted ({args.action}): success {steps.size}/{args.episodes}", end="")
+    print(f"bi_gather scripted ({args.action}{', proprio only' if args.proprio_only else ''}): success {steps.size}/{args.episodes}", end="")
     print(f"; steps to success {steps.mean():.0f} (min {steps.min()}, max {steps.max()})" if steps.size else "")
     # Both sensors at full speed close the gap by at most 2 x max speed x ctrl_dt a step: far starts run out of time.
     closing = 2 * env.config.max_speed_mps * env.config.ctrl_dt * 1000
