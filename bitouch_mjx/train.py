@@ -115,7 +115,12 @@ def main(argv: list[str] | None = None) -> int:
     except (cli.UsageError, driver.ConfigError) as e:
         return cli.fail(PROG, str(e))
 
-    print(f"training {args.task}: {ppo_cfg.num_envs} envs, {ppo_cfg.num_timesteps:,} steps, "
+    steps = f"{ppo_cfg.num_timesteps:,} steps"
+    planned = driver.planned_env_steps(ppo_cfg)
+    if planned != ppo_cfg.num_timesteps:  # a resumed run keeps its num_evals, so this can be far off
+        steps += (f" (brax runs {planned:,}: whole training steps in each of {max(ppo_cfg.num_evals - 1, 1)} "
+                  f"epochs; --set num_evals sets the epochs)")
+    print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, "
           f"{driver.devices_to_use(ppo_cfg)} device(s) ({_backend()}), logdir {logdir}", flush=True)
     try:
         result = driver.train(args.task, ppo_cfg, env_overrides, logdir, restore_from=restore_from,

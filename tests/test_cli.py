@@ -141,6 +141,27 @@ def test_train_resumes_a_lone_checkpoint_into_a_new_run_dir_with_its_task(tmp_pa
     assert logdir.parent == Path("runs") and logdir.name.startswith("bi_push-")
 
 
+@pytest.mark.parametrize("extra", [0, 1], ids=["whole-epochs", "one-step-over"])
+def test_train_says_how_many_steps_brax_will_run_when_it_rounds_up(extra, tmp_path, capsys, monkeypatch):
+    from bitouch_mjx.ppo import config, driver
+
+    def fake_train(*args, **kw):
+        raise driver.ConfigError("stop here")
+
+    cfg = config.ppo_config(fake_env.FAKE_TASK)
+    epochs = cfg.num_evals - 1
+    epoch = cfg.batch_size * cfg.unroll_length * cfg.num_minibatches * epochs  # one training step per epoch
+    monkeypatch.setattr(driver, "train", fake_train)
+    code = train.main(["--task", fake_env.FAKE_TASK, "--logdir", str(tmp_path / "run"),
+                       "--num-timesteps", str(epoch + extra), "--no-progress"])
+    header = capsys.readouterr().out.splitlines()[0]
+    assert code == 2 and f"{epoch + extra:,} steps" in header
+    if extra:
+        assert f"brax runs {2 * epoch:,}: whole training steps in each of {epochs} epochs" in header, header
+    else:
+        assert "brax runs" not in header, header
+
+
 def test_an_older_run_keeps_the_observation_it_was_trained_with_after_the_default_changed(tmp_path, capsys,
                                                                                             monkeypatch):
     from bitouch_mjx.ppo import driver
