@@ -108,8 +108,6 @@ def test_make_rejects_unknown_task_and_key():
     assert section.tip_friction == (0.8, 1.2) and section.object_mass == (1.0, 1.0)  # the rest kept
     with pytest.raises(ValueError, match="gum_line must be objects or tcps"):
         envs.make("bi_gather", gum_line="cubes")
-    with pytest.raises(ValueError, match="goal_obs must be line or bearing"):
-        envs.make("bi_gather", goal_obs="heading")
 
 
 # --- reward functions against hand-computed values ------------------------------------------------
@@ -162,17 +160,6 @@ def test_bi_push_progress_is_the_distance_gained_on_the_last_goal():
     # 3-4-5: from 0.5 m to 0.4 m away is 0.1 m gained; sideways on a circle around the goal gains nothing.
     assert distance_progress(jnp.zeros(2), jnp.array([0.3, 0.4]), jnp.array([0.4, 0.0])) == pytest.approx(0.1, abs=1e-6)
     assert distance_progress(jnp.zeros(2), jnp.array([0.3, 0.4]), jnp.array([0.4, 0.3])) == pytest.approx(0.0, abs=1e-6)
-
-
-def test_bi_gather_bearing_is_the_other_tcps_direction_less_the_heading():
-    # TCP 1 at the origin heading +x, TCP 2 at (0.1, 0.1) m heading -x (π): TCP 2 lies 45° left of TCP 1's
-    # heading; TCP 1 lies at -135° from TCP 2, which is 45° left of -x as well (-135° - 180° = -315° ≡ 45°).
-    tcp = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.1, 0.1, 0.0, np.pi]])
-    h = np.sqrt(0.5)
-    assert np.allclose(bi_gather.tcp_bearing(tcp), [h, h, h, h], atol=1e-6)
-    # Turned 90° left, TCP 1 has TCP 2 45° to its right; the bearing does not depend on the distance.
-    tcp = jnp.array([[0.0, 0.0, 0.0, np.pi / 2], [0.3, 0.3, 0.0, np.pi]])
-    assert np.allclose(bi_gather.tcp_bearing(tcp)[:2], [h, -h], atol=1e-6)
 
 
 def test_bi_gather_rewards_and_gum_geometry():

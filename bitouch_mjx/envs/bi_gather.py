@@ -26,11 +26,6 @@ def default_config() -> ml_collections.ConfigDict:
     # rebuilds its line through the objects for its first N episodes (wrappers' info['episodes_done']).
     # Counted from the start of each run (a resumed run counts again); evaluation has no counter, uses gum_line.
     c.gum_objects_episodes = 0
-    # What the policy sees of the goal: "line", the GUM target line's two end points (as the paper); or
-    # "bearing", cos and sin of each sensor's heading error toward the other TCP (proprioceptive). The line's
-    # points change only when it is rebuilt, and a policy trained on them turns only then (twenty-sixth
-    # session's trace). The critic sees the line either way.
-    c.goal_obs = "line"
     c.perturbation_count = (0, 6)  # per training episode, drawn uniformly (inclusive)
     # Evaluation follows the paper's Table III: each count of this range in turn (episode i gets
     # lo + i mod (hi - lo + 1)), eval_tests_per_count episodes each (the paper ran 5 per count, 1 to 6).
@@ -96,14 +91,6 @@ def gum_subgoals(points, p_o):
     return points[jnp.argmin(score, axis=1)]
 
 
-def tcp_bearing(tcp):
-    """(cos β1, sin β1, cos β2, sin β2): β_i, the other TCP's bearing from TCP i less TCP i's heading (rad).
-    tcp: (2, ≥4) task-frame poses, heading at column 3."""
-    v = tcp[::-1, :2] - tcp[:, :2]
-    b = jnp.arctan2(v[:, 1], v[:, 0]) - tcp[:, 3]
-    return jnp.stack([jnp.cos(b), jnp.sin(b)], -1).reshape(-1)
-
-
 class BiGather(BiTouchEnv):
     task = "bi_gather"
     # start_distance_mm: a 300-step episode cannot gather cubes that start much more than 390 mm apart (both
@@ -116,8 +103,6 @@ class BiGather(BiTouchEnv):
     def __init__(self, config: ml_collections.ConfigDict):
         if config.gum_line not in ("objects", "tcps"):
             raise ValueError(f"gum_line must be objects or tcps, got {config.gum_line!r}")
-        if config.goal_obs not in ("line", "bearing"):
-            raise ValueError(f"goal_obs must be line or bearing, got {config.goal_obs!r}")
         if config.gum_objects_episodes < 0:
             raise ValueError(f"gum_objects_episodes must not be negative, got {config.gum_objects_episodes}")
         for key in ("perturbation_count", "eval_perturbation_count"):
@@ -181,8 +166,6 @@ class BiGather(BiTouchEnv):
                     perturb_obj=which,
                     perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0),
                     gap_prev=gap, gap_start=gap)
-        if c.goal_obs == "bearing":
-            info["bearing"] = tcp_bearing(target)
         return pose, target, info
 
     def _line(self, p_o, p_tcp, info=None):
@@ -197,11 +180,6 @@ class BiGather(BiTouchEnv):
     def goal_obs(self, info):
         # The policy sees the target line as the real robot can: its two end points are TCP-observable
         # under the tcps line source; with the objects source they are the training-time privilege.
-        if self.config.goal_obs == "bearing":
-            return info["bearing"]
-        return self.privileged_goal(info)
-
-    def privileged_goal(self, info):
         return jnp.concatenate([info["gum"][0], info["gum"][-1]])
 
     # A force acts on one cube for perturbation_duration_s at each sampled step. Slots that fall on the same
@@ -250,8 +228,6 @@ class BiGather(BiTouchEnv):
         done = success | fell
         success_step = jnp.where((info["success_step"] < 0) & success, t.astype(jnp.float32), info["success_step"])
         info = dict(info, t=t, gum=gum, success_step=success_step, gap_prev=distance)
-        if c.goal_obs == "bearing":
-            info["bearing"] = tcp_bearing(tcp)
         metrics = dict(terms, **gum_terms, progress=progress)
         metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
                        steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
