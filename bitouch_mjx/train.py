@@ -118,8 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = f"{ppo_cfg.num_timesteps:,} steps"
     planned = driver.planned_env_steps(ppo_cfg)
     if planned != ppo_cfg.num_timesteps:  # a resumed run keeps its num_evals, so this can be far off
-        steps += (f" (brax runs {planned:,}: whole training steps in each of {max(ppo_cfg.num_evals - 1, 1)} "
-                  f"epochs; --set num_evals sets the epochs)")
+        steps += f" (brax runs {planned:,}: whole training steps in each epoch; --set num_evals sets the epochs)"
     print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, "
           f"{driver.devices_to_use(ppo_cfg)} device(s) ({_backend()}), logdir {logdir}", flush=True)
     try:

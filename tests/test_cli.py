@@ -157,7 +157,7 @@ def test_train_says_how_many_steps_brax_will_run_when_it_rounds_up(extra, tmp_pa
     header = capsys.readouterr().out.splitlines()[0]
     assert code == 2 and f"{epoch + extra:,} steps" in header
     if extra:
-        assert f"brax runs {2 * epoch:,}: whole training steps in each of {epochs} epochs" in header, header
+        assert f"brax runs {2 * epoch:,}: whole training steps in each epoch" in header, header
     else:
         assert "brax runs" not in header, header
 
