@@ -1,0 +1,66 @@
+"""Checkpoint → one .npz that bitouch_mjx.deploy.numpy_policy runs without JAX."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import jax
+import numpy as np
+
+from bitouch_mjx.deploy.numpy_policy import CONFIG_KEY, FORMAT, NumpyPolicy
+from bitouch_mjx.ppo import checkpoint, networks
+
+# What the robot side reads besides the weights: which task and env settings (image mode and size, TCP speed
+# limits, ...) the policy was trained for, and which checkpoint it came from.
+CONFIG_KEYS = ("task", "step", "network", "observation_size", "action_size", "normalize_observations", "env_config",
+               "env_overrides")
+
+
+def _flatten(tree: Any, prefix: str) -> dict[str, np.ndarray]:
+    if isinstance(tree, dict):
+        out = {}
+        for key, value in tree.items():
+            out.update(_flatten(value, f"{prefix}/{key}"))
+        return out
+    return {prefix: np.asarray(tree, np.float32)}
+
+
+def policy_arrays(ckpt: checkpoint.Checkpoint) -> dict[str, np.ndarray]:
+    """The actor's weights ('policy/...', Flax names less the 'params' collection) and, where the run
+    normalised observations, the running mean and std of 'proprio' (the actor never sees 'privileged')."""
+    normalizer, policy, _ = jax.device_get(ckpt.params)
+    arrays = _flatten(flax.serialization.to_state_dict(policy)["params"], "policy")
+    if ckpt.config["normalize_observations"]:
+        arrays["normalizer/mean/proprio"] = np.asarray(normalizer.mean[networks.PROPRIO_KEY], np.float32)
+        arrays["normalizer/std/proprio"] = np.asarray(normalizer.std[networks.PROPRIO_KEY], np.float32)
+    return arrays
+
+
+def export(ckpt: checkpoint.Checkpoint | str | Path, out: str | Path, overwrite: bool = False
+           ) -> tuple[Path, NumpyPolicy]:
+    """Write a checkpoint's deterministic actor (given loaded, or its path, or a run's for its latest) to `out`
+    (.npz). Refuses to replace an existing file unless `overwrite`; the file appears whole or not at all.
+    Raises checkpoint.CheckpointError for a path that is not a checkpoint."""
+    if not isinstance(ckpt, checkpoint.Checkpoint):
+        ckpt = checkpoint.load(ckpt)
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --force to replace it")
+    config = {k: ckpt.config[k] for k in CONFIG_KEYS if k in ckpt.config}
+    config.update(format=FORMAT, checkpoint=str(ckpt.path),
+                  network=networks.normalised_network_config(ckpt.config["network"]))
+    arrays = policy_arrays(ckpt)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays, **{CONFIG_KEY: np.array(json.dumps(config, sort_keys=True, default=list))})
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out, NumpyPolicy.load(out)
