@@ -3,7 +3,8 @@
     numpy_policy  an exported actor in plain numpy (no JAX on the robot's PC)
     export        checkpoint → that .npz (python -m bitouch_mjx.export_policy)
     mg400         a Dobot MG400 client: dashboard, queued and streamed moves, the 8 ms feedback packets
+    camera        the TacTip camera's frames prepared as the original's pipeline (crop, resize, threshold)
 
-Still to come: the loop that turns the policy's TCP-frame actions into MG400 moves, the camera loop and
-the real-to-sim GAN.
+Still to come: the real-to-sim GAN, and the loop that builds the policy's observation on the robot and turns
+its TCP-frame actions into MG400 moves.
 """

@@ -1,0 +1,67 @@
+"""The real TacTip's camera frames as the original pipeline prepares them for the real-to-sim GAN
+(REFERENCE §3): gray → crop → resize to 128² (area) → adaptive mean threshold (block 11, C −30) → /255.
+
+    with TactileCamera(0) as cam:
+        image = cam.read()          # (128, 128) float32, each pixel 0 or 1
+
+OpenCV does every step; `preprocess` also takes frames from elsewhere (a recording, a test).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+FRAME_SIZE = (640, 480)  # width, height of the camera's frames
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    crop: tuple[int, int, int, int] = (160, 105, 480, 425)  # x0, y0, x1, y1 of the mini TacTip in the frame
+    size: int = 128
+    threshold_block: int = 11
+    threshold_c: float = -30.0
+
+
+def preprocess(frame: np.ndarray, config: CameraConfig = CameraConfig()) -> np.ndarray:
+    """One BGR (H, W, 3) or gray (H, W) uint8 frame → (size, size) float32 in {0, 1}."""
+    frame = np.asarray(frame)
+    if frame.dtype != np.uint8 or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
+        raise ValueError(f"expected an 8-bit gray (H, W) or BGR (H, W, 3) frame, got {frame.dtype} {frame.shape}")
+    x0, y0, x1, y1 = config.crop
+    if not (0 <= x0 < x1 <= frame.shape[1] and 0 <= y0 < y1 <= frame.shape[0]):
+        raise ValueError(f"crop {config.crop} does not fit a frame of {frame.shape[1]}×{frame.shape[0]}")
+    gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+    small = cv2.resize(gray[y0:y1, x0:x1], (config.size, config.size), interpolation=cv2.INTER_AREA)
+    binary = cv2.adaptiveThreshold(small, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY,
+                                   config.threshold_block, config.threshold_c)
+    return binary.astype(np.float32) / 255.0
+
+
+class TactileCamera:
+    """One sensor's USB camera through OpenCV; `read` returns the preprocessed newest frame."""
+
+    def __init__(self, source: int | str = 0, config: CameraConfig = CameraConfig()):
+        self.config = config
+        self.capture = cv2.VideoCapture(source)
+        if not self.capture.isOpened():
+            raise RuntimeError(f"cannot open camera {source!r}")
+        self.capture.set(cv2.CAP_PROP_FRAME_WIDTH, FRAME_SIZE[0])
+        self.capture.set(cv2.CAP_PROP_FRAME_HEIGHT, FRAME_SIZE[1])
+        self.capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued a while ago
+
+    def read(self) -> np.ndarray:
+        ok, frame = self.capture.read()
+        if not ok:
+            raise RuntimeError("the camera gave no frame")
+        return preprocess(frame, self.config)
+
+    def close(self):
+        self.capture.release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

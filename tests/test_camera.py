@@ -1,0 +1,52 @@
+"""The real camera's preprocessing (crop, 128² area resize, adaptive mean threshold) on synthetic frames."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bitouch_mjx.deploy import camera
+
+
+def frame_with_square(x, y, side=10, level=255, background=0):
+    frame = np.full((480, 640), background, np.uint8)
+    frame[y:y + side, x:x + side] = level
+    return frame
+
+
+def test_a_pin_inside_the_crop_lands_where_the_crop_and_scale_put_it():
+    # The crop's centre is frame (320, 265); a 10-pixel square there spans crop pixels 155-165, which the
+    # 320 → 128 resize (÷ 2.5) maps to 62-66. The threshold keeps what is 30 grey levels above its 11 × 11
+    # neighbourhood's mean: the square, not the black around it.
+    image = camera.preprocess(frame_with_square(315, 260))
+    assert image.shape == (128, 128) and image.dtype == np.float32
+    assert set(np.unique(image)) == {0.0, 1.0}
+    rows, cols = np.nonzero(image)
+    assert rows.min() >= 61 and rows.max() <= 67 and cols.min() >= 61 and cols.max() <= 67
+    assert image[63:66, 63:66].all()
+
+
+def test_what_lies_outside_the_crop_is_not_seen():
+    assert not camera.preprocess(frame_with_square(40, 40)).any()  # left of x0 = 160 and above y0 = 105
+    assert not camera.preprocess(frame_with_square(500, 300)).any()  # right of x1 = 480
+
+
+def test_a_uniform_frame_is_all_below_the_threshold():
+    # every pixel equals its neighbourhood's mean, and C = -30 asks for 30 levels above it
+    assert not camera.preprocess(np.full((480, 640), 200, np.uint8)).any()
+    # a square only 20 levels brighter than the background stays below it too
+    assert not camera.preprocess(frame_with_square(315, 260, level=120, background=100)).any()
+
+
+def test_a_colour_frame_gives_what_its_gray_version_gives():
+    gray = frame_with_square(300, 250, side=14)
+    bgr = np.repeat(gray[..., None], 3, axis=-1)
+    np.testing.assert_array_equal(camera.preprocess(bgr), camera.preprocess(gray))
+
+
+def test_bad_frames_and_sources_are_refused():
+    with pytest.raises(ValueError, match="8-bit"):
+        camera.preprocess(np.zeros((480, 640), np.float32))
+    with pytest.raises(ValueError, match="does not fit a frame of 320×240"):
+        camera.preprocess(np.zeros((240, 320), np.uint8))
+    with pytest.raises(RuntimeError, match="cannot open camera"):
+        camera.TactileCamera("/nonexistent/video.mp4")
