@@ -4,7 +4,8 @@
     export        checkpoint → that .npz (python -m bitouch_mjx.export_policy)
     mg400         a Dobot MG400 client: dashboard, queued and streamed moves, the 8 ms feedback packets
     camera        the TacTip camera's frames prepared as the original's pipeline (crop, resize, threshold)
+    gan           pix2pix real-to-sim translation (U-Net generator, PatchGAN, LSGAN + 100 L1), Flax + optax
 
-Still to come: the real-to-sim GAN, and the loop that builds the policy's observation on the robot and turns
+Still to come: paired real/sim data (it needs the robot), and the loop that builds the policy's observation on the robot and turns
 its TCP-frame actions into MG400 moves.
 """

@@ -1,0 +1,73 @@
+"""The pix2pix real-to-sim translator: the paper's shapes, a small one that learns a mapping, save/load."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bitouch_mjx.deploy import gan
+
+SMALL = gan.GanConfig(image_size=32, downsamplings=5, base_channels=4, max_channels=16, learning_rate=2e-3)
+
+
+def test_the_papers_networks_at_128_px():
+    c = gan.GanConfig()
+    x = jax.ShapeDtypeStruct((2, 128, 128), jnp.float32)
+    gp = jax.eval_shape(gan.Generator(c).init, jax.random.PRNGKey(0), x)
+    assert jax.eval_shape(gan.Generator(c).apply, gp, x).shape == (2, 128, 128)
+    # seven halvings reach 1 × 1 with 512 channels: the innermost conv maps 4 × 4 × 512 (from 2 × 2 padded)
+    assert gp["params"]["down_6"]["kernel"].shape == (4, 4, 512, 512)
+    assert [gp["params"][f"down_{i}"]["kernel"].shape[-1] for i in range(7)] == [64, 128, 256, 512, 512, 512, 512]
+    # PatchGAN: 128 → 64 → 32 → 16 (stride 2), → 15 (stride 1, 4 × 4, pad 1), → 14 (the score conv)
+    dp = jax.eval_shape(gan.Discriminator(c).init, jax.random.PRNGKey(0), x, x)
+    assert jax.eval_shape(gan.Discriminator(c).apply, dp, x, x).shape == (2, 14, 14)
+    with pytest.raises(ValueError, match="do not divide"):
+        gan.GanConfig(downsamplings=8)  # 128 px halves only seven times
+
+
+def _pairs(key, n):
+    """Binary 'real' blobs, and as their 'sim' image the inverse, blurred: a mapping the generator can learn."""
+    real = (jax.random.uniform(key, (n, 8, 8)) > 0.6).astype(jnp.float32)
+    real = jnp.repeat(jnp.repeat(real, 4, axis=1), 4, axis=2)
+    kernel = jnp.ones((3, 3)) / 9.0
+    sim = jax.vmap(lambda im: jax.scipy.signal.convolve2d(1.0 - im, kernel, mode="same"))(real)
+    return real, sim
+
+
+@pytest.fixture(scope="module")
+def trained():
+    state = gan.init(SMALL, jax.random.PRNGKey(0))
+    l1 = []
+    key = jax.random.PRNGKey(1)
+    for i in range(60):
+        key, kd, ks = jax.random.split(key, 3)
+        real, sim = _pairs(kd, 8)
+        state, losses = gan.train_step(state, real, sim, ks)
+        l1.append(float(losses["l1"]))
+        assert all(np.isfinite(float(v)) for v in losses.values()), losses
+    return state, l1
+
+
+def test_training_learns_the_paired_mapping(trained):
+    state, l1 = trained
+    assert int(state.step) == 60
+    real, sim = _pairs(jax.random.PRNGKey(99), 16)  # pairs it never saw
+    out = gan.translate(state.generator_params, SMALL, real)
+    assert out.shape == (16, 32, 32) and float(out.min()) >= 0.0 and float(out.max()) <= 1.0
+    untrained = gan.translate(gan.init(SMALL, jax.random.PRNGKey(0)).generator_params, SMALL, real)
+    err, err0 = float(jnp.mean(jnp.abs(out - sim))), float(jnp.mean(jnp.abs(untrained - sim)))
+    assert err < 0.5 * err0, (err, err0)
+    assert np.mean(l1[-10:]) < 0.5 * np.mean(l1[:5]), l1
+
+
+def test_a_saved_generator_translates_as_before(trained, tmp_path):
+    state, _ = trained
+    gan.save(tmp_path / "gan", state.generator_params, SMALL)
+    params, config = gan.load(tmp_path / "gan")
+    assert config == SMALL
+    real, _ = _pairs(jax.random.PRNGKey(5), 4)
+    np.testing.assert_array_equal(np.asarray(gan.translate(params, config, real)),
+                                  np.asarray(gan.translate(state.generator_params, SMALL, real)))
+    with pytest.raises(FileExistsError):
+        gan.save(tmp_path / "gan", params, SMALL)
