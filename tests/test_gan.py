@@ -6,9 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from bitouch_mjx import train_gan
 from bitouch_mjx.deploy import gan
 
-SMALL = gan.GanConfig(image_size=32, downsamplings=5, base_channels=4, max_channels=16, learning_rate=2e-3)
+SMALL = gan.GanConfig(image_size=32, downsamplings=5, base_channels=4, learning_rate=2e-3)  # 4 … 64 channels
 
 
 def test_the_papers_networks_at_128_px():
@@ -71,3 +72,29 @@ def test_a_saved_generator_translates_as_before(trained, tmp_path):
                                   np.asarray(gan.translate(state.generator_params, SMALL, real)))
     with pytest.raises(FileExistsError):
         gan.save(tmp_path / "gan", params, SMALL)
+
+
+def test_the_training_cli_trains_saves_and_refuses_bad_input(tmp_path, capsys):
+    real, sim = _pairs(jax.random.PRNGKey(7), 20)
+    data = tmp_path / "pairs.npz"
+    np.savez(data, real=np.asarray(real * 255).astype(np.uint8), sim=np.asarray(sim))  # uint8 and float both read
+    small = ["--downsamplings", "5", "--base-channels", "4", "--learning-rate", "2e-3", "--batch-size", "8"]
+    out = tmp_path / "gan"
+    assert train_gan.main(["--data", str(data), "--out", str(out), "--epochs", "2", "--val-fraction", "0.2", *small]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in lines[:2]] == ["epoch 1/2", "epoch 2/2"] and "val L1" in lines[1]
+    params, config = gan.load(out)
+    assert config == SMALL
+    bad_shape = tmp_path / "bad.npz"
+    np.savez(bad_shape, real=np.zeros((4, 32, 32)), sim=np.zeros((4, 32, 16)))
+    for argv, message in [
+        (["--data", str(data), "--out", str(out)], "exists"),
+        (["--data", str(tmp_path / "none.npz"), "--out", str(tmp_path / "o")], "cannot read pairs"),
+        (["--data", str(bad_shape), "--out", str(tmp_path / "o")], "must both be (N, S, S)"),
+        (["--data", str(data), "--out", str(tmp_path / "o"), "--downsamplings", "6"], "do not divide"),
+        (["--data", str(data), "--out", str(tmp_path / "o"), "--val-fraction", "1"], "--val-fraction"),
+    ]:
+        assert train_gan.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "o").exists()

@@ -6,6 +6,7 @@
     camera        the TacTip camera's frames prepared as the original's pipeline (crop, resize, threshold)
     gan           pix2pix real-to-sim translation (U-Net generator, PatchGAN, LSGAN + 100 L1), Flax + optax
 
-Still to come: paired real/sim data (it needs the robot), and the loop that builds the policy's observation on the robot and turns
-its TCP-frame actions into MG400 moves.
+Trained by python -m bitouch_mjx.train_gan on paired real/sim images, which only the robot can collect.
+Still to come: the loop that builds the policy's observation on the robot and turns its TCP-frame actions
+into MG400 moves.
 """
