@@ -1,0 +1,68 @@
+"""The sim's arm frames on the real pair of MG400s: Dobot poses in and out, and the policy's actions as moves.
+
+Dobot reports and takes the flange pose (x, y, z in mm, r in degrees) in each arm's own Cartesian frame, whose
+origin is on the J1 axis at the J2 axis's height (REFERENCE §2). The env works in metres and radians: the
+TCP (the skin's apex) in the world frame, each arm's mounting frame placed by scene.arm_base_pose. The
+conversions go through the env's own controller (the same mount placement, sensor offset and workspace
+box as in training), so a TCP target the policy would reach in simulation is the one sent to the arm.
+
+    bridge = ArmBridge(envs.make("bi_reorient"))
+    target = bridge.tcp_world(measured)                  # (2, 4) Dobot poses → world TCP poses
+    target = bridge.integrate(target, action)            # as env.step: TCP-frame velocities for 0.1 s
+    for arm, pose in zip(arms, bridge.dobot_poses(target)):
+        arm.servo_p(*pose)                               # deploy.mg400.MG400
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from bitouch_mjx.models import mg400
+
+DOBOT_ORIGIN_HEIGHT_M = mg400.J2_HEIGHT_M  # Dobot's Cartesian z = 0 sits this far above the mounting plate
+
+
+def dobot_to_flange(pose_mm_deg) -> jnp.ndarray:
+    """Dobot (x, y, z mm, r deg) → the flange in the mounting frame (m, rad), as models.mg400 uses it."""
+    p = jnp.asarray(pose_mm_deg, jnp.float32)
+    return jnp.stack([p[..., 0] / 1e3, p[..., 1] / 1e3, p[..., 2] / 1e3 + DOBOT_ORIGIN_HEIGHT_M,
+                      jnp.deg2rad(p[..., 3])], axis=-1)
+
+
+def flange_to_dobot(flange) -> np.ndarray:
+    f = np.asarray(flange, np.float64)
+    return np.stack([f[..., 0] * 1e3, f[..., 1] * 1e3, (f[..., 2] - DOBOT_ORIGIN_HEIGHT_M) * 1e3,
+                     np.rad2deg(np.asarray(mg400.wrap_angle(f[..., 3])))], axis=-1)
+
+
+def arm_features(tcp_task) -> jnp.ndarray:
+    """The arms' part of `proprio`: per arm x, y, z, cos yaw, sin yaw of the TCP in the task frame (as the
+    env's observation; the test checks the two agree)."""
+    yaw = tcp_task[:, 3]
+    return jnp.concatenate([tcp_task[:, :3], jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]], -1).reshape(-1)
+
+
+class ArmBridge:
+    """Frames and control of a task's env, for both arms at once (arrays (2, 4), arm1 first)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.controller = env.controller
+
+    def tcp_world(self, dobot_poses) -> jnp.ndarray:
+        """Measured Dobot flange poses → world TCP poses, each yaw on the branch of its arm's workspace box
+        (arm2's box spans 160°…380°: its −90° is 270° there, as env targets have it)."""
+        pose = self.controller.to_world(mg400.flange_to_tcp(dobot_to_flange(dobot_poses)))
+        mid = (self.controller.low[:, 3] + self.controller.high[:, 3]) / 2
+        return pose.at[:, 3].set(mid + mg400.wrap_angle(pose[:, 3] - mid))
+
+    def dobot_poses(self, tcp_world) -> np.ndarray:
+        """World TCP targets → the Dobot flange poses that put the TCPs there."""
+        return flange_to_dobot(mg400.tcp_to_flange(self.controller.to_mount(jnp.asarray(tcp_world))))
+
+    def integrate(self, target_world, action) -> jnp.ndarray:
+        """The next TCP targets for actions in [-1, 1], clamped to the workspace and reach as in training."""
+        return self.controller.integrate(jnp.asarray(target_world, jnp.float32), jnp.asarray(action, jnp.float32))
+
+    def proprio_arms(self, dobot_poses) -> jnp.ndarray:
+        return arm_features(self.env.task_frame(self.tcp_world(dobot_poses)))
