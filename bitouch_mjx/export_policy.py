@@ -66,22 +66,29 @@ def main(argv: list[str] | None = None) -> int:
     with cli.quiet_stdout():
         from bitouch_mjx.deploy import export
         from bitouch_mjx.ppo import checkpoint
+    if args.out.exists() and not args.force:
+        return cli.fail(PROG, f"{args.out} exists; pass --force to replace it")
     try:
         ckpt = checkpoint.load(args.checkpoint)
-        out, policy = export.export(ckpt, args.out, overwrite=args.force)
-    except (checkpoint.CheckpointError, FileExistsError) as e:
+    except checkpoint.CheckpointError as e:
         return cli.fail(PROG, str(e))
+    except (OSError, ValueError) as e:  # e.g. Orbax on a params/ folder with nothing in it
+        return cli.fail(PROG, f"cannot read checkpoint {args.checkpoint}: {e}")
+    # Written beside --out and moved there only once it has been checked against the JAX policy.
+    partial = args.out.with_name(f".{args.out.name}.partial.npz")
+    try:
+        _, policy = export.export(ckpt, partial, overwrite=True)
     except OSError as e:
         return cli.fail(PROG, f"cannot write {args.out}: {e}")
     diff, seconds = check(policy, ckpt)
-    print(f"{out}: {policy.task} at step {policy.config.get('step', 0)}, {out.stat().st_size / 1e6:.2f} MB; "
-          f"numpy vs JAX actions differ by at most {diff:.1e}; {seconds * 1e3:.1f} ms per action")
     if not diff <= TOLERANCE:
-        print(f"{PROG}: error: the numpy actor differs from the JAX policy by {diff:.3g} (> {TOLERANCE}); "
-              f"do not deploy {out}", file=sys.stderr)
-        return 1
+        partial.unlink()
+        return cli.fail(PROG, f"the numpy actor differs from the JAX policy by {diff:.3g} (> {TOLERANCE}); "
+                              f"{args.out} not written")
+    partial.replace(args.out)
+    print(f"{args.out}: {policy.task} at step {policy.config.get('step', 0)}, {args.out.stat().st_size / 1e6:.2f} MB; "
+          f"numpy vs JAX actions differ by at most {diff:.1e}; {seconds * 1e3:.1f} ms per action")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

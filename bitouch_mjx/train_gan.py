@@ -36,10 +36,16 @@ def load_pairs(path: Path):
     import numpy as np
 
     try:
-        with np.load(path, allow_pickle=False) as data:
-            real, sim = data["real"], data["sim"]
-    except (OSError, ValueError, KeyError) as e:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
         raise cli.UsageError(f"cannot read pairs from {path}: {e}") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise cli.UsageError(f"{path} is one array; expected an .npz holding real and sim")
+    with data:
+        missing = [k for k in ("real", "sim") if k not in data.files]
+        if missing:
+            raise cli.UsageError(f"{path} has no {' or '.join(missing)} (it holds {', '.join(data.files) or 'nothing'})")
+        real, sim = data["real"], data["sim"]
     if real.shape != sim.shape or real.ndim != 3 or real.shape[1] != real.shape[2]:
         raise cli.UsageError(f"real {real.shape} and sim {sim.shape} must both be (N, S, S)")
 
@@ -59,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         return cli.fail(PROG, f"--val-fraction must be in [0, 1), not {args.val_fraction}")
     if args.out.exists():
         return cli.fail(PROG, f"--out {args.out} exists; pass a new directory")
+    try:  # before training, so that an --out that cannot be made does not cost the run
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return cli.fail(PROG, f"cannot make {args.out}: {e}")
     try:
         real, sim = load_pairs(args.data)
         from bitouch_mjx.deploy import gan
@@ -82,19 +92,23 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     for epoch in range(1, args.epochs + 1):
         order = rng.permutation(n_train)
-        l1 = []
+        l1, adversarial = [], []
         for i in range(0, n_train - batch + 1, batch):  # whole batches only: one compiled shape
             key, sub = jax.random.split(key)
             idx = order[i:i + batch]
             state, losses = gan.train_step(state, real[idx], sim[idx], sub)
             l1.append(float(losses["l1"]))
-        line = f"epoch {epoch}/{args.epochs}: train L1 {np.mean(l1):.4f}"
+            adversarial.append(float(losses["adversarial"]))
+        line = f"epoch {epoch}/{args.epochs}: train L1 {np.mean(l1):.4f}, adversarial {np.mean(adversarial):.4f}"
         if n_val:
             val = [np.abs(np.asarray(gan.translate(state.generator_params, config, real[n_train + j:n_train + j + batch]))
                           - sim[n_train + j:n_train + j + batch]).mean(axis=(1, 2)) for j in range(0, n_val, batch)]
             line += f", val L1 {np.concatenate(val).mean():.4f}"
         print(f"{line} ({time.perf_counter() - start:.0f} s)", flush=True)
-    path = gan.save(args.out, state.generator_params, config)
+    try:
+        path = gan.save(args.out, state.generator_params, config)
+    except OSError as e:
+        return cli.fail(PROG, f"cannot save the generator to {args.out}: {e}")
     print(f"generator: {path}")
     return 0
 

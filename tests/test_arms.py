@@ -50,7 +50,7 @@ def test_one_full_step_forward_moves_the_dobot_target_half_a_millimetre_along_th
     # bi_reorient's workspace is the plane 0.17 m up (Dobot z = 170 − 228 + 70 = 12 mm), arm1's yaw within
     # −110°…110° of its own frame
     dobot = np.array([[280.0, -30.0, 12.0, 10.0], [260.0, 15.0, 12.0, -20.0]])
-    start = bridge.tcp_world(dobot)
+    start = bridge.start(dobot)
     action = np.zeros(bridge.env.action_size)
     action[0] = 1.0  # arm1's TCP-frame x at full speed: 5 mm/s for 0.1 s
     moved = bridge.dobot_poses(bridge.integrate(start, action))
@@ -63,11 +63,17 @@ def test_one_full_step_forward_moves_the_dobot_target_half_a_millimetre_along_th
                                atol=1e-3)
 
 
-def test_a_target_below_the_workspace_is_raised_to_its_floor(bridge):
-    # 120 mm below the plane the task works in (into the table): the first target is back on the plane
-    dobot = np.array([[280.0, -30.0, -108.0, 10.0], [260.0, 15.0, 12.0, -20.0]])
-    target = bridge.dobot_poses(bridge.integrate(bridge.tcp_world(dobot), np.zeros(bridge.env.action_size)))
-    np.testing.assert_allclose(target[:, 2], [12.0, 12.0], atol=1e-3)
+def test_a_start_outside_the_workspace_is_refused_not_clamped(bridge):
+    # 120 mm below the plane the task works in (into the table): clamped, the first target would be 120 mm
+    # away, and ServoP would go there at once
+    below = np.array([[280.0, -30.0, -108.0, 10.0], [260.0, 15.0, 12.0, -20.0]])
+    with pytest.raises(ValueError, match=r"arm1's TCP z = 0.0500 is outside the task's workspace \[0.1700, 0.1700\]"):
+        bridge.start(below)
+    with pytest.raises(ValueError, match="arm2's TCP yaw"):
+        bridge.start(np.array([[280.0, -30.0, 12.0, 10.0], [260.0, 15.0, 12.0, 130.0]]))  # beyond ±110°
+    inside = np.array([[280.0, -30.0, 12.4, 10.0], [260.0, 15.0, 12.0, -20.0]])  # 0.4 mm high: within 1 mm
+    np.testing.assert_allclose(bridge.dobot_poses(bridge.start(inside)), [[280, -30, 12, 10], [260, 15, 12, -20]],
+                               atol=1e-3)
 
 
 def test_the_arms_part_of_proprio(bridge):

@@ -50,3 +50,28 @@ def test_bad_frames_and_sources_are_refused():
         camera.preprocess(np.zeros((240, 320), np.uint8))
     with pytest.raises(RuntimeError, match="cannot open camera"):
         camera.TactileCamera("/nonexistent/video.mp4")
+
+
+class _FakeCapture:
+    def __init__(self, frames):
+        self.frames, self.grabbed = list(frames), 0
+
+    def grab(self):
+        self.grabbed += 1
+        self.frames.pop(0)
+        return True
+
+    def read(self):
+        return True, self.frames.pop(0)
+
+
+def test_the_camera_drops_the_buffered_frame_and_checks_the_resolution():
+    cam = camera.TactileCamera.__new__(camera.TactileCamera)  # no device: a fake capture
+    cam.config = camera.CameraConfig()
+    stale, fresh = frame_with_square(40, 40), frame_with_square(315, 260)
+    cam.capture = _FakeCapture([stale, fresh])
+    np.testing.assert_array_equal(cam.read(), camera.preprocess(fresh))
+    assert cam.capture.grabbed == 1
+    cam.capture = _FakeCapture([stale, np.zeros((720, 1280, 3), np.uint8)])
+    with pytest.raises(RuntimeError, match="1280×720 frames, not 640×480"):
+        cam.read()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -146,6 +147,13 @@ def test_export_cli_checks_a_shipped_policy_and_refuses_bad_input(tmp_path, caps
         assert _exit_code(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and message in err, err
+    empty = tmp_path / "empty" / "checkpoints" / "000000000001"
+    (empty / "params").mkdir(parents=True)
+    (empty / "config.json").write_text((REPO / "policies" / "bi_reorient" / "config.json").read_text())
+    assert _exit_code(["--checkpoint", str(empty), "--out", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot read checkpoint" in err, err
+    shutil.rmtree(tmp_path / "empty")
     assert out.read_bytes() == before  # the refused overwrite left the file as it was
     assert not (tmp_path / "x.npz").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["reorient.npz"]
 
@@ -156,3 +164,12 @@ def _exit_code(argv) -> int:
         return export_policy.main(argv)
     except SystemExit as e:
         return e.code
+
+
+def test_an_export_that_fails_its_check_writes_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(export_policy, "TOLERANCE", -1.0)  # no difference passes
+    out = tmp_path / "lift.npz"
+    assert _exit_code(["--checkpoint", str(REPO / "policies" / "bi_lift"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "differs from the JAX policy" in err and "not written" in err, err
+    assert list(tmp_path.iterdir()) == []

@@ -23,8 +23,12 @@ def test_the_papers_networks_at_128_px():
     # PatchGAN: 128 → 64 → 32 → 16 (stride 2), → 15 (stride 1, 4 × 4, pad 1), → 14 (the score conv)
     dp = jax.eval_shape(gan.Discriminator(c).init, jax.random.PRNGKey(0), x, x)
     assert jax.eval_shape(gan.Discriminator(c).apply, dp, x, x).shape == (2, 14, 14)
+    assert c.score_grid() == 14
     with pytest.raises(ValueError, match="do not divide"):
         gan.GanConfig(downsamplings=8)  # 128 px halves only seven times
+    # 16 → 8 → 4 → 2 → 1 → 0: no scores, so the adversarial loss would be NaN and silently drop out
+    with pytest.raises(ValueError, match="score grid is empty at 16 px"):
+        gan.GanConfig(image_size=16, downsamplings=4)
 
 
 def _pairs(key, n):
@@ -82,9 +86,12 @@ def test_the_training_cli_trains_saves_and_refuses_bad_input(tmp_path, capsys):
     out = tmp_path / "gan"
     assert train_gan.main(["--data", str(data), "--out", str(out), "--epochs", "2", "--val-fraction", "0.2", *small]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert [line.split(":")[0] for line in lines[:2]] == ["epoch 1/2", "epoch 2/2"] and "val L1" in lines[1]
+    assert [line.split(":")[0] for line in lines[:2]] == ["epoch 1/2", "epoch 2/2"]
+    assert "adversarial" in lines[1] and "val L1" in lines[1] and "nan" not in lines[1]
     params, config = gan.load(out)
     assert config == SMALL
+    np.save(tmp_path / "one.npy", np.zeros((4, 32, 32)))
+    (tmp_path / "afile").write_text("")
     bad_shape = tmp_path / "bad.npz"
     np.savez(bad_shape, real=np.zeros((4, 32, 32)), sim=np.zeros((4, 32, 16)))
     for argv, message in [
@@ -93,6 +100,8 @@ def test_the_training_cli_trains_saves_and_refuses_bad_input(tmp_path, capsys):
         (["--data", str(bad_shape), "--out", str(tmp_path / "o")], "must both be (N, S, S)"),
         (["--data", str(data), "--out", str(tmp_path / "o"), "--downsamplings", "6"], "do not divide"),
         (["--data", str(data), "--out", str(tmp_path / "o"), "--val-fraction", "1"], "--val-fraction"),
+        (["--data", str(tmp_path / "one.npy"), "--out", str(tmp_path / "o")], "is one array"),
+        (["--data", str(data), "--out", str(tmp_path / "afile" / "o")], "cannot make"),
     ]:
         assert train_gan.main(argv) == 2, argv
         err = capsys.readouterr().err

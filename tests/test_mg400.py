@@ -28,7 +28,10 @@ class FakeController:
     def __init__(self):
         self.received: list[str] = []
         self.error_for: dict[str, int] = {}
-        self.values_for = {"GetPose": "250.0,-10.5,40.0,12.0,0.0,0.0", "GetAngle": "1.0,20.0,30.0,-4.0,0.0,0.0"}
+        self.values_for = {"GetPose": "250.0,-10.5,40.0,12.0,0.0,0.0", "GetAngle": "1.0,20.0,30.0,-4.0,0.0,0.0",
+                           "GetErrorID": "[[22],[],[],[],[],[]]"}
+        self.delay_for: dict[str, float] = {}  # seconds before the reply
+        self.echo_for: dict[str, str] = {}  # the command a reply names, where it is not the one sent
         self.feedback_stream = b""
         self.servers = [socket.create_server(("127.0.0.1", 0)) for _ in range(3)]
         self.ports = tuple(s.getsockname()[1] for s in self.servers)
@@ -58,8 +61,10 @@ class FakeController:
                 cmd = cmd.decode() + ")"
                 self.received.append(cmd)
                 name = cmd.split("(")[0]
+                time.sleep(self.delay_for.get(name, 0.0))
                 # the reply arrives in two pieces, as TCP may deliver it
-                reply = f"{self.error_for.get(name, 0)},{{{self.values_for.get(name, '')}}},{cmd};".encode()
+                echo = self.echo_for.get(name, cmd)
+                reply = f"{self.error_for.get(name, 0)},{{{self.values_for.get(name, '')}}},{echo};".encode()
                 conn.sendall(reply[:3])
                 time.sleep(0.01)
                 conn.sendall(reply[3:])
@@ -100,34 +105,68 @@ def test_commands_are_sent_as_the_protocol_spells_them(arm, controller):
     arm.enable()
     arm.speed_factor(10)
     arm.mov_l(250, -10.5, 39.25, 12)
-    arm.servo_p(251.0004, 0, 40, -90)
+    arm.servo_p(251.0004, -10.5, 39.25, 14)  # 1 mm and 2° from the MovL's target
     arm.sync()
     assert controller.received == ["ClearError()", "EnableRobot()", "SpeedFactor(10)",
-                                   "MovL(250.000,-10.500,39.250,12.000)", "ServoP(251.000,0.000,40.000,-90.000)",
+                                   "MovL(250.000,-10.500,39.250,12.000)", "ServoP(251.000,-10.500,39.250,14.000)",
                                    "Sync()"]
 
 
 def test_queries_return_the_replys_numbers(arm):
     np.testing.assert_array_equal(arm.get_pose(), [250.0, -10.5, 40.0, 12.0])
     np.testing.assert_array_equal(arm.get_angle(), [1.0, 20.0, 30.0, -4.0])
+    assert arm.error_ids() == "[[22],[],[],[],[],[]]"  # nested lists, not numbers
+
+
+def test_a_late_reply_puts_the_link_out_of_use(controller):
+    controller.delay_for["GetPose"] = 0.5
+    with mg400.MG400("127.0.0.1", ports=controller.ports, timeout_s=0.2) as arm:
+        with pytest.raises(mg400.MG400Error, match="out of step"):
+            arm.get_pose()
+        time.sleep(0.5)  # the late reply has arrived; it must not be taken for GetAngle's
+        with pytest.raises(mg400.MG400Error, match="GetAngle\\(\\) not sent"):
+            arm.get_angle()
+        assert controller.received == ["GetPose()"]
+
+
+def test_a_reply_naming_another_command_is_refused(arm, controller):
+    controller.echo_for["GetAngle"] = "GetPose()"
+    with pytest.raises(mg400.MG400Error, match=r"the reply to GetAngle\(\) names GetPose\(\)"):
+        arm.get_angle()
 
 
 def test_a_non_zero_error_id_raises(arm, controller):
     controller.error_for["MovL"] = -2
     with pytest.raises(mg400.MG400Error, match=r"MovL\(.*\) failed: ErrorID -2"):
         arm.mov_l(250, 0, 40, 0)
-    arm.enable()  # the link is still in step: the next reply is the next command's
-    assert controller.received[-1] == "EnableRobot()"
+    assert arm.enable().command == "EnableRobot()"  # the link is still in step: the next reply is its own
 
 
 def test_targets_outside_the_limits_are_refused_before_sending(arm, controller):
     with pytest.raises(ValueError, match=r"z = -5.0 mm is outside the limits \[0, 120\] mm"):
         arm.mov_l(250, 0, -5, 0)
-    with pytest.raises(ValueError, match="not a finite number"):
+    with pytest.raises(ValueError, match="not a finite target"):
         arm.servo_p(float("nan"), 0, 40, 0)
     with pytest.raises(ValueError, match="1..100"):
         arm.speed_factor(0)
-    arm.sync()
+    arm.mov_l(250, 0, 40, 0)
+    with pytest.raises(ValueError, match="ServoP step of 6.0 mm"):
+        arm.servo_p(250, 6, 40, 0)  # streamed, 6 mm from the last target: more than max_step_mm
+    with pytest.raises(ValueError, match="6.0°"):
+        arm.servo_p(250, 0, 40, -6)
+    assert controller.received == ["MovL(250.000,0.000,40.000,0.000)"]
+
+
+def test_the_first_servo_step_is_measured_from_the_arms_pose(arm, controller):
+    arm.servo_p(252, -10.5, 40, 12)  # GetPose says (250, -10.5, 40, 12): 2 mm away
+    assert controller.received == ["GetPose()", "ServoP(252.000,-10.500,40.000,12.000)"]
+
+
+def test_no_move_without_limits(controller):
+    with mg400.MG400("127.0.0.1", ports=controller.ports) as arm:
+        with pytest.raises(ValueError, match="no move without limits_mm"):
+            arm.mov_l(250, 0, 40, 0)
+        arm.sync()
     assert controller.received == ["Sync()"]
 
 
@@ -145,6 +184,19 @@ def test_feedback_is_the_newest_whole_packet(arm, controller):
     np.testing.assert_array_equal(arm.feedback().pose, [250.0, -10.5, 40.0, 12.0])
 
 
+def test_feedback_survives_a_timeout_mid_packet_and_bytes_lost(controller):
+    with mg400.MG400("127.0.0.1", ports=controller.ports, timeout_s=0.2) as arm:
+        whole = packet(pose=(220.0, 1.0, 2.0, 3.0))
+        controller.send_feedback(whole[:700], pieces=())
+        with pytest.raises(mg400.MG400Error, match="feedback"):
+            arm.feedback()  # the rest is late
+        controller.send_feedback(whole[700:], pieces=())
+        np.testing.assert_array_equal(arm.feedback().pose, [220.0, 1.0, 2.0, 3.0])  # the first 700 bytes kept
+        # 100 stray bytes (a packet's tail, say) before the next packet: realigned on the check value
+        controller.send_feedback(b"\x07" * 100 + packet(pose=(230.0, 0, 0, 0)), pieces=(50,))
+        np.testing.assert_array_equal(arm.feedback().pose, [230.0, 0, 0, 0])
+
+
 def test_a_packet_without_the_check_value_is_refused():
     with pytest.raises(mg400.MG400Error, match="check value 0x1 at byte 48"):
         mg400.parse_feedback(packet(check=1))
@@ -153,8 +205,12 @@ def test_a_packet_without_the_check_value_is_refused():
 
 
 def test_replies_parse_with_and_without_values():
-    assert mg400.parse_reply("0,{},EnableRobot()") == mg400.Reply(0, (), "EnableRobot()")
-    assert mg400.parse_reply("-1,{1.5, -2},GetPose();") == mg400.Reply(-1, (1.5, -2.0), "GetPose()")
+    assert mg400.parse_reply("0,{},EnableRobot()") == mg400.Reply(0, "", "EnableRobot()")
+    reply = mg400.parse_reply("-1,{1.5, -2},GetPose();")
+    assert (reply.error_id, reply.numbers(), reply.command) == (-1, (1.5, -2.0), "GetPose()")
+    assert mg400.parse_reply("0,{[[22],[]]},GetErrorID()").values == "[[22],[]]"
+    with pytest.raises(mg400.MG400Error, match="not numbers"):
+        mg400.parse_reply("0,{[[22],[]]},GetErrorID()").numbers()
     with pytest.raises(mg400.MG400Error, match="unexpected reply"):
         mg400.parse_reply("garbage")
 

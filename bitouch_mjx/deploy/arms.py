@@ -7,10 +7,14 @@ conversions go through the env's own controller (the same mount placement, senso
 box as in training), so a TCP target the policy would reach in simulation is the one sent to the arm.
 
     bridge = ArmBridge(envs.make("bi_reorient"))
-    target = bridge.tcp_world(measured)                  # (2, 4) Dobot poses → world TCP poses
-    target = bridge.integrate(target, action)            # as env.step: TCP-frame velocities for 0.1 s
-    for arm, pose in zip(arms, bridge.dobot_poses(target)):
-        arm.servo_p(*pose)                               # deploy.mg400.MG400
+    target = bridge.start(measured)                      # (2, 4) Dobot poses → world TCP targets (checked)
+    for each control step:
+        target = bridge.integrate(target, action)        # as env.step: from the last target, not the measured
+        for arm, pose in zip(arms, bridge.dobot_poses(target)):
+            arm.servo_p(*pose)                           # deploy.mg400.MG400, ≤ 0.5 mm a step at 5 mm/s
+
+A start outside the task's workspace box is refused rather than clamped (a clamped first target could lie
+far from the arm, and ServoP would go there at once): bring the arms into the box with MovL first.
 """
 from __future__ import annotations
 
@@ -59,6 +63,23 @@ class ArmBridge:
     def dobot_poses(self, tcp_world) -> np.ndarray:
         """World TCP targets → the Dobot flange poses that put the TCPs there."""
         return flange_to_dobot(mg400.tcp_to_flange(self.controller.to_mount(jnp.asarray(tcp_world))))
+
+    def start(self, dobot_poses, tolerance_mm: float = 1.0, tolerance_deg: float = 0.5) -> jnp.ndarray:
+        """The first world TCP targets: the measured poses, which must lie in the workspace box (within the
+        tolerances) and be reachable; ValueError otherwise."""
+        target = self.tcp_world(dobot_poses)
+        low, high = np.asarray(self.controller.low), np.asarray(self.controller.high)
+        tol = np.array([tolerance_mm / 1e3] * 3 + [np.deg2rad(tolerance_deg)])
+        t = np.asarray(target)
+        outside = (t < low - tol) | (t > high + tol)
+        if outside.any():
+            arm, axis = (int(i) for i in np.argwhere(outside)[0])
+            raise ValueError(f"arm{arm + 1}'s TCP {'xyz'[axis] if axis < 3 else 'yaw'} = {t[arm, axis]:.4f} is outside "
+                             f"the task's workspace [{low[arm, axis]:.4f}, {high[arm, axis]:.4f}] (m, rad); "
+                             "move it there first (MovL)")
+        if not bool(jnp.all(self.controller.reachable(target))):
+            raise ValueError("a start pose is out of the arms' reach")
+        return jnp.clip(target, self.controller.low, self.controller.high)
 
     def integrate(self, target_world, action) -> jnp.ndarray:
         """The next TCP targets for actions in [-1, 1], clamped to the workspace and reach as in training."""

@@ -2,7 +2,7 @@
 (REFERENCE §3): gray → crop → resize to 128² (area) → adaptive mean threshold (block 11, C −30) → /255.
 
     with TactileCamera(0) as cam:
-        image = cam.read()          # (128, 128) float32, each pixel 0 or 1
+        image = cam.read()          # (128, 128) float32, each pixel 0 or 1, from a fresh 640 × 480 frame
 
 OpenCV does every step; `preprocess` also takes frames from elsewhere (a recording, a test).
 """
@@ -52,9 +52,15 @@ class TactileCamera:
         self.capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued a while ago
 
     def read(self) -> np.ndarray:
+        """A frame captured after this call began: the one the driver holds (BUFFERSIZE 1, where the backend
+        honours it) is grabbed and dropped first, so at 10 Hz the image is not 100 ms old."""
+        self.capture.grab()
         ok, frame = self.capture.read()
         if not ok:
             raise RuntimeError("the camera gave no frame")
+        if frame.shape[:2] != FRAME_SIZE[::-1]:  # the crop is in 640 × 480 pixels
+            raise RuntimeError(f"the camera gives {frame.shape[1]}×{frame.shape[0]} frames, not "
+                               f"{FRAME_SIZE[0]}×{FRAME_SIZE[1]}: the crop would see the wrong region")
         return preprocess(frame, self.config)
 
     def close(self):

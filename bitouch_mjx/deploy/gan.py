@@ -50,6 +50,15 @@ class GanConfig:
     def __post_init__(self):
         if self.image_size % (2 ** self.downsamplings):
             raise ValueError(f"{self.downsamplings} stride-2 layers do not divide an image of {self.image_size} px")
+        if self.score_grid() < 1:
+            raise ValueError(f"the discriminator's score grid is empty at {self.image_size} px with "
+                             f"{self.discriminator_blocks} blocks (32 px or more for 4)")
+
+    def score_grid(self) -> int:
+        """Side of the PatchGAN's score grid: stride-2 blocks halve, the last block and the score conv
+        (4 × 4, stride 1, padding 1) each take one off."""
+        side = self.image_size // 2 ** (self.discriminator_blocks - 1)
+        return side - 2
 
     def channels(self, i: int) -> int:
         return min(self.base_channels * 2 ** i, self.max_channels)
