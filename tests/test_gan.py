@@ -9,7 +9,7 @@ import pytest
 from bitouch_mjx import train_gan
 from bitouch_mjx.deploy import gan
 
-SMALL = gan.GanConfig(image_size=32, downsamplings=5, base_channels=4, learning_rate=2e-3)  # 4 … 64 channels
+SMALL = gan.GanConfig(image_size=32, downsamplings=3, base_channels=4, learning_rate=2e-3)  # 4, 8, 16 channels
 
 
 def test_the_papers_networks_at_128_px():
@@ -17,7 +17,7 @@ def test_the_papers_networks_at_128_px():
     x = jax.ShapeDtypeStruct((2, 128, 128), jnp.float32)
     gp = jax.eval_shape(gan.Generator(c).init, jax.random.PRNGKey(0), x)
     assert jax.eval_shape(gan.Generator(c).apply, gp, x).shape == (2, 128, 128)
-    # seven halvings reach 1 × 1 with 512 channels: the innermost conv maps 4 × 4 × 512 (from 2 × 2 padded)
+    # seven halvings reach 1 × 1 with 512 channels
     assert gp["params"]["down_6"]["kernel"].shape == (4, 4, 512, 512)
     assert [gp["params"][f"down_{i}"]["kernel"].shape[-1] for i in range(7)] == [64, 128, 256, 512, 512, 512, 512]
     # PatchGAN: 128 → 64 → 32 → 16 (stride 2), → 15 (stride 1, 4 × 4, pad 1), → 14 (the score conv)
@@ -82,7 +82,7 @@ def test_the_training_cli_trains_saves_and_refuses_bad_input(tmp_path, capsys):
     real, sim = _pairs(jax.random.PRNGKey(7), 20)
     data = tmp_path / "pairs.npz"
     np.savez(data, real=np.asarray(real * 255).astype(np.uint8), sim=np.asarray(sim))  # uint8 and float both read
-    small = ["--downsamplings", "5", "--base-channels", "4", "--learning-rate", "2e-3", "--batch-size", "8"]
+    small = ["--downsamplings", "3", "--base-channels", "4", "--learning-rate", "2e-3", "--batch-size", "8"]
     out = tmp_path / "gan"
     assert train_gan.main(["--data", str(data), "--out", str(out), "--epochs", "2", "--val-fraction", "0.2", *small]) == 0
     lines = capsys.readouterr().out.splitlines()
