@@ -90,5 +90,6 @@ def main(argv: list[str] | None = None) -> int:
           f"numpy vs JAX actions differ by at most {diff:.1e}; {seconds * 1e3:.1f} ms per action")
     return 0
 
+
 if __name__ == "__main__":
     sys.exit(main())

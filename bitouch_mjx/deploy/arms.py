@@ -40,8 +40,8 @@ def flange_to_dobot(flange) -> np.ndarray:
 
 
 def arm_features(tcp_task) -> jnp.ndarray:
-    """The arms' part of `proprio`: per arm x, y, z, cos yaw, sin yaw of the TCP in the task frame (as the
-    env's observation; the test checks the two agree)."""
+    """The arms' part of `proprio`: per arm x, y, z, cos yaw, sin yaw of the TCP in the task frame, as the
+    env's `_obs` builds it from the simulated TCPs."""
     yaw = tcp_task[:, 3]
     return jnp.concatenate([tcp_task[:, :3], jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]], -1).reshape(-1)
 

@@ -5,9 +5,9 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
 
 import flax.serialization
+import flax.traverse_util
 import jax
 import numpy as np
 
@@ -20,20 +20,12 @@ CONFIG_KEYS = ("task", "step", "network", "observation_size", "action_size", "no
                "env_overrides")
 
 
-def _flatten(tree: Any, prefix: str) -> dict[str, np.ndarray]:
-    if isinstance(tree, dict):
-        out = {}
-        for key, value in tree.items():
-            out.update(_flatten(value, f"{prefix}/{key}"))
-        return out
-    return {prefix: np.asarray(tree, np.float32)}
-
-
 def policy_arrays(ckpt: checkpoint.Checkpoint) -> dict[str, np.ndarray]:
     """The actor's weights ('policy/...', Flax names less the 'params' collection) and, where the run
     normalised observations, the running mean and std of 'proprio' (the actor never sees 'privileged')."""
     normalizer, policy, _ = jax.device_get(ckpt.params)
-    arrays = _flatten(flax.serialization.to_state_dict(policy)["params"], "policy")
+    flat = flax.traverse_util.flatten_dict(flax.serialization.to_state_dict(policy)["params"], sep="/")
+    arrays = {f"policy/{k}": np.asarray(v, np.float32) for k, v in flat.items()}
     if ckpt.config["normalize_observations"]:
         arrays["normalizer/mean/proprio"] = np.asarray(normalizer.mean[networks.PROPRIO_KEY], np.float32)
         arrays["normalizer/std/proprio"] = np.asarray(normalizer.std[networks.PROPRIO_KEY], np.float32)
