@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import orbax.checkpoint as ocp
+
+from bitouch_mjx.ppo import checkpoint
 
 CONFIG_NAME, PARAMS_NAME = "gan_config.json", "generator"
 
@@ -175,8 +176,7 @@ def save(path: str | Path, generator_params, config: GanConfig) -> Path:
     if path.exists():
         raise FileExistsError(f"{path} exists; not overwriting it")
     path.mkdir(parents=True)
-    state = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(jax.device_get(generator_params)))
-    ocp.PyTreeCheckpointer().save(path / PARAMS_NAME, state)
+    checkpoint.save_arrays(path / PARAMS_NAME, generator_params)
     (path / CONFIG_NAME).write_text(json.dumps(dataclasses.asdict(config), indent=2))
     return path
 
@@ -186,7 +186,7 @@ def load(path: str | Path) -> tuple[Any, GanConfig]:
     config = GanConfig(**json.loads((path / CONFIG_NAME).read_text()))
     template = jax.eval_shape(Generator(config).init, jax.random.PRNGKey(0),
                               jnp.zeros((1, config.image_size, config.image_size)))
-    raw = ocp.PyTreeCheckpointer().restore(path / PARAMS_NAME)
+    raw = checkpoint.restore_arrays(path / PARAMS_NAME)
     restored = jax.tree_util.tree_map(lambda t, x: np.asarray(x, t.dtype).reshape(t.shape),
                                       flax.serialization.to_state_dict(template), raw)
     return flax.serialization.from_state_dict(template, restored), config

@@ -91,8 +91,7 @@ def save(ckpt_dir: str | Path, params: tuple[Any, Any, Any], run_config: dict[st
     if ckpt_dir.exists():
         raise CheckpointError(f"checkpoint {ckpt_dir} already exists; not overwriting it")
     ckpt_dir.mkdir(parents=True)
-    state = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(jax.device_get(tuple(params))))
-    ocp.PyTreeCheckpointer().save(ckpt_dir / PARAMS_NAME, state)
+    save_arrays(ckpt_dir / PARAMS_NAME, tuple(params))
     # Written last and renamed into place: a checkpoint with its config.json is whole (list_checkpoints).
     tmp = ckpt_dir / f".{CONFIG_NAME}.tmp"
     tmp.write_text(json.dumps(run_config, indent=2, sort_keys=True))
@@ -165,7 +164,14 @@ def resolve(path: str | Path) -> Path:
                           f"or {CHECKPOINTS_DIR}/<step>/)")
 
 
-def _restore_raw(params_dir: Path):
+def save_arrays(path: Path, tree: Any) -> None:
+    """A pytree of arrays (Flax params, normaliser state) as an Orbax checkpoint of numpy arrays at `path`."""
+    ocp.PyTreeCheckpointer().save(path, jax.tree_util.tree_map(
+        np.asarray, flax.serialization.to_state_dict(jax.device_get(tree))))
+
+
+def restore_arrays(params_dir: Path):
+    """What save_arrays wrote, as a state dict of numpy arrays (on the host, whatever device saved it)."""
     checkpointer = ocp.PyTreeCheckpointer()
     try:
         metadata = checkpointer.metadata(params_dir)
@@ -185,7 +191,7 @@ def load(path: str | Path, also: tuple[str, ...] = ()) -> Checkpoint:
     config = read_config(ckpt_dir, also)
     nets = build_networks(config)
     template = params_template(config, nets)
-    raw = _restore_raw((ckpt_dir / PARAMS_NAME).absolute())
+    raw = restore_arrays((ckpt_dir / PARAMS_NAME).absolute())
 
     def cast(t, x):
         x = np.asarray(x)
