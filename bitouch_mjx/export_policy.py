@@ -18,6 +18,10 @@ CHECK_OBSERVATIONS = 8
 TOLERANCE = 1e-4  # float32 sums in another order; a wrong layer differs by far more
 
 
+class CheckFailed(Exception):
+    """The exported actor does not act as the JAX policy does."""
+
+
 def build_parser() -> cli.OneLineParser:
     p = cli.OneLineParser(prog=PROG, description="Export a PPO checkpoint's deterministic actor as numpy arrays.")
     p.add_argument("--checkpoint", required=True, type=Path, help="a run's logdir (latest checkpoint) or one checkpoint")
@@ -66,27 +70,28 @@ def main(argv: list[str] | None = None) -> int:
     with cli.quiet_stdout():
         from bitouch_mjx.deploy import export
         from bitouch_mjx.ppo import checkpoint
-    if args.out.exists() and not args.force:
-        return cli.fail(PROG, f"{args.out} exists; pass --force to replace it")
     try:
         ckpt = checkpoint.load(args.checkpoint)
     except checkpoint.CheckpointError as e:
         return cli.fail(PROG, str(e))
     except (OSError, ValueError) as e:  # e.g. Orbax on a params/ folder with nothing in it
         return cli.fail(PROG, f"cannot read checkpoint {args.checkpoint}: {e}")
-    # Written beside --out and moved there only once it has been checked against the JAX policy.
-    partial = args.out.with_name(f".{args.out.name}.partial.npz")
+    measured: list[float] = []
+
+    def verify(policy):
+        measured[:] = check(policy, ckpt)
+        if not measured[0] <= TOLERANCE:
+            raise CheckFailed(f"the numpy actor differs from the JAX policy by {measured[0]:.3g} (> {TOLERANCE}); "
+                              f"{args.out} not written")
+
     try:
-        _, policy = export.export(ckpt, partial, overwrite=True)
+        out, policy = export.export(ckpt, args.out, overwrite=args.force, verify=verify)
+    except (FileExistsError, CheckFailed) as e:
+        return cli.fail(PROG, str(e))
     except OSError as e:
         return cli.fail(PROG, f"cannot write {args.out}: {e}")
-    diff, seconds = check(policy, ckpt)
-    if not diff <= TOLERANCE:
-        partial.unlink()
-        return cli.fail(PROG, f"the numpy actor differs from the JAX policy by {diff:.3g} (> {TOLERANCE}); "
-                              f"{args.out} not written")
-    partial.replace(args.out)
-    print(f"{args.out}: {policy.task} at step {policy.config.get('step', 0)}, {args.out.stat().st_size / 1e6:.2f} MB; "
+    diff, seconds = measured
+    print(f"{out}: {policy.task} at step {policy.config.get('step', 0)}, {out.stat().st_size / 1e6:.2f} MB; "
           f"numpy vs JAX actions differ by at most {diff:.1e}; {seconds * 1e3:.1f} ms per action")
     return 0
 

@@ -5,6 +5,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Callable
 
 import flax.serialization
 import flax.traverse_util
@@ -32,11 +33,12 @@ def policy_arrays(ckpt: checkpoint.Checkpoint) -> dict[str, np.ndarray]:
     return arrays
 
 
-def export(ckpt: checkpoint.Checkpoint | str | Path, out: str | Path, overwrite: bool = False
-           ) -> tuple[Path, NumpyPolicy]:
+def export(ckpt: checkpoint.Checkpoint | str | Path, out: str | Path, overwrite: bool = False,
+           verify: Callable[[NumpyPolicy], None] | None = None) -> tuple[Path, NumpyPolicy]:
     """Write a checkpoint's deterministic actor (given loaded, or its path, or a run's for its latest) to `out`
-    (.npz). Refuses to replace an existing file unless `overwrite`; the file appears whole or not at all.
-    Raises checkpoint.CheckpointError for a path that is not a checkpoint."""
+    (.npz). Refuses to replace an existing file unless `overwrite`; the file appears whole or not at all,
+    and only once `verify` (if given) has returned for the policy read back from it. Raises
+    checkpoint.CheckpointError for a path that is not a checkpoint, and whatever `verify` raises."""
     if not isinstance(ckpt, checkpoint.Checkpoint):
         ckpt = checkpoint.load(ckpt)
     out = Path(out)
@@ -51,8 +53,11 @@ def export(ckpt: checkpoint.Checkpoint | str | Path, out: str | Path, overwrite:
     os.close(fd)
     try:
         np.savez(tmp, **arrays, **{CONFIG_KEY: np.array(json.dumps(config, sort_keys=True, default=list))})
+        policy = NumpyPolicy.load(tmp)
+        if verify is not None:
+            verify(policy)
         os.replace(tmp, out)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return out, NumpyPolicy.load(out)
+    return out, policy
