@@ -18,6 +18,7 @@ far from the arm, and ServoP would go there at once): bring the arms into the bo
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -52,17 +53,25 @@ class ArmBridge:
     def __init__(self, env):
         self.env = env
         self.controller = env.controller
+        # Compiled once (a fraction of a second each): eagerly the three cost 15 ms of a 100 ms control
+        # step on the 2-core CPU, compiled 0.2 ms (benchmarks/deploy_step.py).
+        self._tcp_world = jax.jit(self._tcp_world_fn)
+        self._flange = jax.jit(lambda tcp: mg400.tcp_to_flange(self.controller.to_mount(tcp)))
+        self._integrate = jax.jit(self.controller.integrate)
 
-    def tcp_world(self, dobot_poses) -> jnp.ndarray:
-        """Measured Dobot flange poses → world TCP poses, each yaw on the branch of its arm's workspace box
-        (arm2's box spans 160°…380°: its −90° is 270° there, as env targets have it)."""
+    def _tcp_world_fn(self, dobot_poses):
         pose = self.controller.to_world(mg400.flange_to_tcp(dobot_to_flange(dobot_poses)))
         mid = (self.controller.low[:, 3] + self.controller.high[:, 3]) / 2
         return pose.at[:, 3].set(mid + mg400.wrap_angle(pose[:, 3] - mid))
 
+    def tcp_world(self, dobot_poses) -> jnp.ndarray:
+        """Measured Dobot flange poses → world TCP poses, each yaw on the branch of its arm's workspace box
+        (arm2's box spans 160°…380°: its −90° is 270° there, as env targets have it)."""
+        return self._tcp_world(jnp.asarray(dobot_poses, jnp.float32))
+
     def dobot_poses(self, tcp_world) -> np.ndarray:
         """World TCP targets → the Dobot flange poses that put the TCPs there."""
-        return flange_to_dobot(mg400.tcp_to_flange(self.controller.to_mount(jnp.asarray(tcp_world))))
+        return flange_to_dobot(self._flange(jnp.asarray(tcp_world, jnp.float32)))
 
     def start(self, dobot_poses, tolerance_mm: float = 1.0, tolerance_deg: float = 0.5) -> jnp.ndarray:
         """The first world TCP targets: the measured poses, which must lie in the workspace box (within the
@@ -83,7 +92,7 @@ class ArmBridge:
 
     def integrate(self, target_world, action) -> jnp.ndarray:
         """The next TCP targets for actions in [-1, 1], clamped to the workspace and reach as in training."""
-        return self.controller.integrate(jnp.asarray(target_world, jnp.float32), jnp.asarray(action, jnp.float32))
+        return self._integrate(jnp.asarray(target_world, jnp.float32), jnp.asarray(action, jnp.float32))
 
     def proprio_arms(self, dobot_poses) -> jnp.ndarray:
         return arm_features(self.env.task_frame(self.tcp_world(dobot_poses)))
