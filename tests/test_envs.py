@@ -762,3 +762,53 @@ def test_warp_env_silences_iteration_cap_warnings_but_not_buffer_overflows():
     mask = int(env.mjx_model.opt._impl.warn_overflow)
     assert not mask & int(O.ITERATIONS | O.LS_ITERATIONS)
     assert mask & int(O.NARROWPHASE) and mask & int(O.NEFC)  # contacts or constraint rows dropped: still said
+
+
+def _move_object(env, d, xyz, yaw):
+    adr = int(env._obj_qpos[0])
+    q = d.qpos.at[adr:adr + 3].set(jnp.asarray(xyz) + jnp.asarray(env._origin))
+    return d.replace(qpos=q.at[adr + 3:adr + 7].set(jnp.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])))
+
+
+@pytest.mark.parametrize("task", envs.TASKS)
+def test_the_robots_goal_tracker_advances_as_task_step_does(task):
+    # deploy.goals mirrors each task's goal advance: fed the same object poses step by step, its goal
+    # observation and success must stay the env's, through every subgoal to success.
+    from bitouch_mjx.deploy import goals
+
+    env, reset, _ = compiled(task)
+    c = env.config
+    state = reset(jax.random.split(jax.random.PRNGKey(12), N))
+    info = info_of(state, 0)
+    d0 = jax.tree.map(lambda x: x[0], state.pipeline_state)
+    tcp = jnp.asarray(env.rest_tcp_task)
+    tracker = goals.from_episode(env, info, tcp, np.asarray(env.object_poses(d0)))
+    task_step = jax.jit(env.task_step)
+    z = float(env.object_poses(d0)[0, 2])
+    if task == "bi_reorient":
+        g = float(info["goal_angle"])
+        path = [((0, 0, z), g * k / c.n_subgoals) for k in range(1, c.n_subgoals + 1)] + [((0, 0, z), g)] * (c.hold_steps - 1)
+    elif task == "bi_push":
+        p, th = (np.asarray(a) for a in env.goals(info))
+        start = int(info["goal_index"])
+        path = [((*p[i], z), float(th[i])) for i in range(start, c.n_goals)]
+    elif task == "bi_lift":
+        path = [((0, 0, z + c.goal_spacing_m * k + 0.004), 0.0) for k in range(c.n_goals)]
+    else:  # bi_gather: cube 1 moves, the line is rebuilt at step h, then the cubes meet
+        info = dict(info, t=jnp.asarray(c.gum_interval - 3, jnp.int32))
+        tracker.steps = c.gum_interval - 3
+        cube2 = np.asarray(env.object_poses(d0))[1, :2]
+        path = [((-0.05, -0.01, z), 0.1)] * 3 + [((*(cube2 - [0.08, 0.0]), z), 0.0)]
+    success = {"bi_lift": "goal_reached"}.get(task, "success")
+    seen = []
+    for xyz, yaw in path + path[-1:]:  # and one step past success: the goal counters stop where the env's do
+        d = _move_object(env, d0, xyz, yaw)
+        _, _, m, info = task_step(d, info, tcp)
+        tracker.update(tcp, np.asarray(env.object_poses(d)))
+        want = np.asarray(env.goal_obs(dict(info, target=info["target"])))
+        assert np.allclose(tracker.observation(info["target"]), want, atol=1e-6), (xyz, yaw)
+        assert tracker.success == bool(m[success]), (xyz, yaw)
+        seen.append(tracker.success)
+    assert seen[-2:] == [True, True] and not any(seen[:-2]), seen
+    if task == "bi_gather":  # rebuilt through the moved cube at t = h
+        assert np.allclose(tracker.info["gum"][0], [-0.05, -0.01] + (cube2 - [-0.05, -0.01]) / 11, atol=1e-6)

@@ -1,0 +1,189 @@
+"""Each task's goal on the robot: the goal part of `proprio`, advanced as the env advances it in training.
+
+In simulation a task's subgoals advance on the object's true pose (bi_reorient on its angle, bi_push on its
+position, bi_lift on its height). The robot has no such measurement, so each tracker here takes an object
+estimate: by default the one the two TCPs give (the object sits between the sensors: its angle is the
+normal to the line through them, its position their midpoint pushed out to the faces they touch), or any
+better source the user has, e.g. an overhead ArUco tracker, in the same (n_obj, 4) form. bi_gather needs
+no estimate to act: its target line runs through the TCPs (the paper's real-world choice); the estimate
+only decides when the cubes count as gathered.
+
+    tracker = goals.start(env, tcp_task, goal_angle=np.deg2rad(60))   # bi_reorient; see start()
+    proprio_goal = tracker.observation(target_world)                  # as env.goal_obs(info)
+    tracker.update(tcp_task, tracker.estimate(tcp_task))              # after each control step
+
+The observation is the env's own `goal_obs` on an info dict built as reset_task builds it, so it cannot
+drift from training's; the few lines that advance a goal mirror task_step, and tests/test_envs.py checks
+them step by step against the env fed the same object poses. Poses are task frame (x, y, z, yaw), metres.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bitouch_mjx.envs import bi_gather, bi_push
+
+
+def _wrap(a):
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
+def _unit(a):
+    return np.stack([np.cos(a), np.sin(a)], -1)
+
+
+def _mean_angle(a):
+    return float(np.arctan2(np.sin(a).sum(), np.cos(a).sum()))
+
+
+def _held_object(tcp) -> np.ndarray:
+    """An object squeezed between the two sensors (arm1 on its −y side at yaw 0): centre between them,
+    long axis along the line through them."""
+    d = tcp[1, :2] - tcp[0, :2]
+    return np.array([[*(tcp[:, :3].mean(0)), np.arctan2(d[1], d[0]) - np.pi / 2]])
+
+
+@functools.lru_cache(maxsize=None)
+def _goal_obs(env):
+    return jax.jit(env.goal_obs)  # eagerly bi_push's takes ~5 ms of the 100 ms step (its path and frame)
+
+
+class GoalTracker:
+    """A task's goal state; `info` holds the keys the env's goal_obs reads."""
+
+    # Whether success read from the TCPs' estimate may end a run (see GatherTracker).
+    estimate_ends_run = True
+
+    def __init__(self, env, info: dict):
+        self.env, self.config, self.info = env, env.config, dict(info)
+        self.steps, self.success = 0, False
+
+    def observation(self, target_world) -> np.ndarray:
+        info = {k: jnp.asarray(v) for k, v in self.info.items()}
+        return np.asarray(_goal_obs(self.env)(dict(info, target=jnp.asarray(target_world, jnp.float32))), np.float32)
+
+    def estimate(self, tcp_task) -> np.ndarray:
+        """The object poses (n_obj, 4) the measured TCPs imply."""
+        return _held_object(np.asarray(tcp_task, np.float64))
+
+    def update(self, tcp_task, objects) -> None:
+        """One control step done: the measured TCPs and the object poses (true, estimated or tracked)."""
+        self.steps += 1
+        self._advance(np.asarray(tcp_task, np.float64), np.asarray(objects, np.float64))
+
+    def _advance(self, tcp, objects):
+        raise NotImplementedError
+
+
+class ReorientTracker(GoalTracker):
+    def _advance(self, tcp, objects):
+        c, info = self.config, self.info
+        th_goal = info["goal_angle"] * info["subgoal"] / c.n_subgoals
+        at_goal = abs(_wrap(objects[0, 3] - th_goal)) < c.subgoal_tolerance_rad
+        last = info["subgoal"] >= c.n_subgoals
+        info["subgoal"] += int(at_goal and not last)
+        info["hold"] = info["hold"] + 1 if at_goal and last else 0
+        self.success = info["hold"] >= c.hold_steps
+
+
+class PushTracker(GoalTracker):
+    def estimate(self, tcp_task):
+        tcp = np.asarray(tcp_task, np.float64)
+        yaw = _mean_angle(tcp[:, 3])  # both sensors push along the bar's normal, from behind its back face
+        xy = tcp[:, :2].mean(0) + (self.config.bar_size_m[0] / 2 + 0.002) * _unit(yaw)
+        return np.array([[*xy, tcp[:, 2].mean(), yaw]])
+
+    def _advance(self, tcp, objects):
+        c, info = self.config, self.info
+        goals, _ = self.env.goals({k: jnp.asarray(v) for k, v in info.items()})
+        i = min(info["goal_index"], c.n_goals - 1)
+        reached = np.linalg.norm(np.asarray(goals)[i] - objects[0, :2]) < c.goal_tolerance_m
+        info["goal_index"] += int(reached and info["goal_index"] < c.n_goals)
+        self.success = info["goal_index"] >= c.n_goals
+
+
+class LiftTracker(GoalTracker):
+    def _advance(self, tcp, objects):
+        c, info = self.config, self.info
+        z_goal = info["z0"] + c.goal_spacing_m * min(info["goal_index"], c.n_goals - 1)
+        reached = abs(objects[0, 2] - z_goal) < c.goal_tolerance_m
+        info["goal_index"] += int(reached and info["goal_index"] < c.n_goals)
+        self.success = info["goal_index"] >= c.n_goals
+
+
+class GatherTracker(GoalTracker):
+    # The TCPs do not show how far along its face a cube has slid: against the simulator's truth the
+    # estimate was 8–45 mm off at the end of three runs of the shipped policy, where ε is 90 mm. So an
+    # estimated gather does not end the run; the paper's robot judged success with ArUco markers.
+    estimate_ends_run = False
+
+    def estimate(self, tcp_task):
+        """Each cube just ahead of its sensor, the face it pushes 3 mm past the TCP (the start gap)."""
+        tcp = np.asarray(tcp_task, np.float64)
+        reach = self.config.cube_size_m[0] / 2 + 0.003
+        xy = tcp[:, :2] + reach * _unit(tcp[:, 3])
+        return np.concatenate([xy, tcp[:, 2:3], tcp[:, 3:4]], -1)
+
+    def _advance(self, tcp, objects):
+        c, info = self.config, self.info
+        if self.steps % c.gum_interval == 0:  # the env's t counts control steps from 1, as self.steps
+            ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
+            info["gum"] = np.asarray(bi_gather.gum_points(jnp.asarray(ends[0]), jnp.asarray(ends[1]), c.gum_points))
+        self.success = np.linalg.norm(objects[0, :2] - objects[1, :2]) < c.success_distance_m
+
+
+def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path: tuple[str, float] | None = None,
+          z0: float | None = None) -> GoalTracker:
+    """A task's tracker at the start of an episode, from the measured TCPs (task frame).
+
+    bi_reorient: goal_angle (rad, signed: + counter-clockwise), required. bi_push: path = ("linear", slope k)
+    or ("sinusoidal", amplitude a in m), required; goals start at the path's first. bi_lift: z0, the
+    object's start centre height (m, task frame), default the TCPs' mean height (they squeeze it there).
+    bi_gather: nothing; the first target line runs through the cubes (`objects`, default the estimate)
+    or, with gum_line=tcps, through the TCPs, as reset_task draws it.
+    """
+    tcp = np.asarray(tcp_task, np.float64)
+    c = env.config
+    if env.task == "bi_reorient":
+        if goal_angle is None:
+            raise ValueError("bi_reorient needs a goal angle")
+        lo, hi = np.deg2rad(c.goal_angle_deg)
+        if not lo - 1e-6 <= abs(goal_angle) <= hi + 1e-6:
+            raise ValueError(f"goal angle {np.rad2deg(goal_angle):.1f}° is outside the trained "
+                             f"±[{c.goal_angle_deg[0]:g}, {c.goal_angle_deg[1]:g}]°")
+        return ReorientTracker(env, dict(goal_angle=float(goal_angle), subgoal=1, hold=0))
+    if env.task == "bi_push":
+        if path is None:
+            raise ValueError("bi_push needs a path: linear with a slope, or sinusoidal with an amplitude (m)")
+        kind, param = path
+        if kind not in bi_push.PATH_KINDS:
+            raise ValueError(f"path must be one of {tuple(bi_push.PATH_KINDS)}, got {kind!r}")
+        return PushTracker(env, dict(path_kind=bi_push.PATH_KINDS[kind], path_param=float(param), goal_index=0))
+    if env.task == "bi_lift":
+        return LiftTracker(env, dict(goal_index=0, z0=float(tcp[:, 2].mean() if z0 is None else z0)))
+    if env.task == "bi_gather":
+        tracker = GatherTracker(env, {})
+        objects = tracker.estimate(tcp) if objects is None else np.asarray(objects, np.float64)
+        ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
+        tracker.info["gum"] = np.asarray(bi_gather.gum_points(jnp.asarray(ends[0]), jnp.asarray(ends[1]), c.gum_points))
+        return tracker
+    raise ValueError(f"no goal tracker for task {env.task!r}")
+
+
+def from_episode(env, info: dict, tcp_task, objects=None) -> GoalTracker:
+    """The tracker of a simulated episode's own goal (its reset info), for runs against the simulator."""
+    if env.task == "bi_reorient":
+        return start(env, tcp_task, goal_angle=float(info["goal_angle"]))
+    if env.task == "bi_push":
+        kind = {v: k for k, v in bi_push.PATH_KINDS.items()}[int(info["path_kind"])]
+        tracker = start(env, tcp_task, path=(kind, float(info["path_param"])))
+        tracker.info["goal_index"] = int(info["goal_index"])  # a training reset may start past the first goal
+        return tracker
+    if env.task == "bi_lift":
+        return start(env, tcp_task, z0=float(info["z0"]))
+    tracker = start(env, tcp_task, objects)
+    tracker.info["gum"] = np.asarray(info["gum"])  # reset_task's line: through the start targets
+    return tracker
