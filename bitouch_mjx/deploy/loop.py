@@ -1,0 +1,152 @@
+"""The robot's control loop: tactile images and arm poses in, one TCP target per arm out, at 10 Hz.
+
+Each step does what env.step and the env's observation do in training, in the same order:
+
+    images  = the rig's two tactile images (real: preprocessed, then the GAN) at the policy's size
+    proprio = both arms' TCP features (measured) + the goal tracker's goal (deploy.goals)
+    action  = policy(images, proprio)                   # NumpyPolicy, its deterministic action
+    target  = bridge.integrate(target, action)          # from the last target, clamped to the workspace
+    rig.act(action, bridge.dobot_poses(target))         # real: ServoP on both arms; sim: env.step
+    ... wait for the next tick, measure, tracker.update(measured TCPs, object estimate)
+
+It stops when the tracker reports success (for bi_gather only with an object source other than the TCPs'
+estimate), after `max_steps`, or on any error; the log of every step taken is returned then, and
+`save_log` writes it. A rig is anything with poses(), images(), act(): see
+deploy.rigs for the real pair of MG400s with cameras and for the simulator.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from bitouch_mjx.deploy import goals as goals_lib
+from bitouch_mjx.deploy.arms import ArmBridge, arm_features
+
+
+def resize(images: np.ndarray, size: int) -> np.ndarray:
+    """(2, H, W) → (2, size, size) by area averaging (cv2.INTER_AREA), as the real frames are shrunk."""
+    if images.shape[-1] == size and images.shape[-2] == size:
+        return images
+    import cv2
+
+    return np.stack([cv2.resize(np.asarray(im, np.float32), (size, size), interpolation=cv2.INTER_AREA)
+                     for im in images])
+
+
+@dataclasses.dataclass
+class Log:
+    """Per control step: what the policy saw and did, and the measurements after it."""
+    task: str
+    tactile: list = dataclasses.field(default_factory=list)  # (2, s, s) the policy's input
+    proprio: list = dataclasses.field(default_factory=list)
+    action: list = dataclasses.field(default_factory=list)
+    target: list = dataclasses.field(default_factory=list)  # (2, 4) world TCP targets sent
+    measured: list = dataclasses.field(default_factory=list)  # (2, 4) task-frame TCPs after the step
+    objects: list = dataclasses.field(default_factory=list)  # the object poses the tracker was given
+    compute_s: list = dataclasses.field(default_factory=list)  # the loop's own work a step, rig calls excluded
+    overruns: int = 0  # steps that took longer than the period (the next then starts late, not early)
+    success: bool = False
+    stopped_by: str = ""
+
+    def __len__(self):
+        return len(self.action)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(getattr(self, k), np.float32) for k in
+               ("tactile", "proprio", "action", "target", "measured", "objects", "compute_s")}
+        out.update(task=np.asarray(self.task), success=np.asarray(self.success), stopped_by=np.asarray(self.stopped_by),
+                   overruns=np.asarray(self.overruns))
+        return out
+
+
+def save_log(log: Log, path: str | Path) -> Path:
+    """The log as one .npz, written next to `path` and then moved there, so a crash leaves no half file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial.npz")
+    np.savez_compressed(tmp, **log.arrays())
+    os.replace(tmp, path)
+    return path
+
+
+class ControlLoop:
+    def __init__(self, policy, bridge: ArmBridge, rig, tracker_factory: Callable, *,
+                 translate: Callable | None = None, objects: Callable | None = None, period_s: float = 0.1,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+        """policy: NumpyPolicy-like (obs dict → action); tracker_factory(tcp_task) → the episode's
+        GoalTracker; translate: real-to-sim images (B, H, W) → (B, H', W') or None (sim images);
+        objects(tcp_task, tracker) → (n_obj, 4) object poses, default tracker.estimate; period_s: the
+        control period (0: no waiting, as against the simulator)."""
+        self.policy, self.bridge, self.rig = policy, bridge, rig
+        self.env = bridge.env
+        self.tracker_factory, self.translate = tracker_factory, translate
+        self.tracked = objects is not None
+        self.objects = objects or (lambda tcp, tracker: tracker.estimate(tcp))
+        self.period_s, self.clock, self.sleep = float(period_s), clock, sleep
+        self.image_size = int(self.env.config.image_size)
+
+    def tcp_task(self, dobot_poses) -> np.ndarray:
+        return np.asarray(self.env.task_frame(self.bridge.tcp_world(dobot_poses)))
+
+    def prepare(self, images) -> np.ndarray:
+        """The rig's (2, H, W) images as the policy takes them: translated, at its size, in [0, 1]."""
+        images = np.asarray(images, np.float32)
+        if images.ndim != 3 or images.shape[0] != 2:
+            raise ValueError(f"the rig gave tactile images of shape {images.shape}, not (2, H, W)")
+        if self.translate is not None:
+            images = np.asarray(self.translate(images), np.float32)
+        return np.clip(resize(images, self.image_size), 0.0, 1.0)
+
+    def run(self, max_steps: int) -> Log:
+        log = Log(self.env.task)
+        poses = np.asarray(self.rig.poses())
+        target = self.bridge.start(poses)
+        tcp = self.tcp_task(poses)
+        tracker = self.tracker_factory(tcp)
+        tick = self.clock()
+        try:
+            for _ in range(max_steps):
+                raw = self.rig.images()
+                t0 = self.clock()
+                tactile = self.prepare(raw)
+                proprio = np.concatenate([np.asarray(arm_features(tcp)), tracker.observation(target)])
+                action = np.asarray(self.policy({"proprio": proprio, "tactile": tactile}), np.float32)
+                target = self.bridge.integrate(target, action)
+                dobot = self.bridge.dobot_poses(target)
+                log.compute_s.append(self.clock() - t0)
+                self.rig.act(action, dobot)
+                if self.period_s > 0:
+                    tick += self.period_s
+                    wait = tick - self.clock()
+                    if wait < 0:  # late: count it, and keep the period from here rather than catch up
+                        log.overruns += 1
+                        tick -= wait
+                    else:
+                        self.sleep(wait)
+                tcp = self.tcp_task(np.asarray(self.rig.poses()))
+                objects = np.asarray(self.objects(tcp, tracker))
+                tracker.update(tcp, objects)
+                for name, value in (("tactile", tactile), ("proprio", proprio), ("action", action),
+                                    ("target", np.asarray(target)), ("measured", tcp), ("objects", objects)):
+                    getattr(log, name).append(value)
+                log.success = tracker.success
+                if tracker.success and (self.tracked or tracker.estimate_ends_run):
+                    log.stopped_by = "success"
+                    break
+            else:
+                log.stopped_by = "max_steps"
+        except BaseException as e:  # noqa: BLE001 - the log so far is the caller's, whatever stopped the arms
+            log.stopped_by = f"{type(e).__name__}: {e}"
+            raise
+        finally:
+            self.last_log = log
+        return log
+
+
+def tracker_factory(env, **goal) -> Callable:
+    """tcp_task → goals.start(env, tcp_task, **goal): the episode's tracker from the first measurement."""
+    return lambda tcp: goals_lib.start(env, tcp, **goal)
