@@ -4,12 +4,13 @@
     python -m bitouch_mjx.run_robot --policy bi_reorient.npz --gan runs/gan --goal-angle-deg 60 --log real.npz
 
 On the robot the arms must be enabled and their TCPs already inside the task's workspace (MovL them to the
-start pose); the run stops at the task's success, after --steps, on Ctrl-C or on any error, and --log
-then holds every step taken. --sim runs the simulated episode `--seed` draws (its own goal) and prints the
-task's metrics from the simulator's truth beside what the loop saw.
+start pose). The run stops at the task's success or failure, after --steps, when an arm strays from its
+target, on Ctrl-C, SIGTERM or any error, and --log then holds every step taken. --sim runs the simulated
+episode `--seed` draws (its own goal) and prints the simulator's truth beside what the loop saw.
 """
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 
@@ -18,15 +19,20 @@ import numpy as np
 from bitouch_mjx.ppo import cli
 
 PROG = "python -m bitouch_mjx.run_robot"
+# The settings that decide what an action does and what the policy sees: a policy runs only with its own.
+CONTROL_KEYS = ("ctrl_dt", "max_speed_mps", "max_yaw_rate_dps", "base_spacing_m", "lift_speed_mps", "image_mode",
+                "image_size")
+SERVO_STEP_LIMIT = (2.5, 2.5)  # mm, degrees: ServoP's cap, above a step's 1 mm / 1° at full speed
+TRACKING_LIMIT = (5.0, 5.0)  # mm, degrees: a measured TCP this far from its target stops the run
 
 
 def build_parser() -> cli.OneLineParser:
     p = cli.OneLineParser(prog=PROG, description="Run an exported policy (export_policy's .npz) in the 10 Hz loop.")
     p.add_argument("--policy", required=True, type=Path, help="the exported policy (.npz)")
     p.add_argument("--sim", action="store_true", help="run against the simulator instead of the arms")
-    p.add_argument("--seed", type=int, default=0, help="--sim: the episode's draw")
-    p.add_argument("--objects", choices=("estimate", "true"), default="estimate",
-                   help="--sim: advance the goals on the TCPs' object estimate (as on the robot) or the truth")
+    p.add_argument("--seed", type=int, default=None, help="--sim: the episode's draw (default 0)")
+    p.add_argument("--objects", choices=("estimate", "true"), default=None,
+                   help="--sim: advance the goals on the TCPs' object estimate (as on the robot, the default) or the truth")
     p.add_argument("--steps", type=int, default=None, help="most control steps (default: the episode length)")
     p.add_argument("--log", type=Path, default=None, help="write every step to this .npz")
     p.add_argument("--gan", type=Path, default=None, help="the real-to-sim generator (train_gan's --out)")
@@ -38,8 +44,32 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--arm2", default="192.168.2.6", help="arm2's controller address")
     p.add_argument("--camera1", default="0", help="arm1's TacTip camera (OpenCV index or device path)")
     p.add_argument("--camera2", default="1", help="arm2's TacTip camera")
-    p.add_argument("--period-s", type=float, default=0.1, help="the control period on the robot")
     return p
+
+
+def check_args(args) -> None:
+    if args.policy.suffix != ".npz" or not args.policy.is_file():
+        raise cli.UsageError(f"--policy must be an exported .npz file, not {args.policy}")
+    if args.steps is not None and args.steps <= 0:
+        raise cli.UsageError(f"--steps must be positive, got {args.steps}")
+    if args.log is not None:
+        if args.log.suffix != ".npz":
+            raise cli.UsageError(f"--log must end in .npz, not {args.log.name!r}")
+        if args.log.exists():
+            raise cli.UsageError(f"{args.log} exists; not overwriting it")
+        if not args.log.absolute().parent.is_dir():
+            raise cli.UsageError(f"--log's folder {args.log.absolute().parent} does not exist")
+    goals_given = any(v is not None for v in (args.goal_angle_deg, args.path, args.z0_mm))
+    if args.sim:
+        if args.gan is not None or args.no_gan:
+            raise cli.UsageError("--sim feeds the simulator's own images: no --gan or --no-gan")
+        if goals_given:
+            raise cli.UsageError("--sim runs the simulated episode's own goal: no goal flags")
+    else:
+        if (args.gan is None) == (not args.no_gan):
+            raise cli.UsageError("on the robot, give --gan DIR (or --no-gan to run without the translation)")
+        if args.seed is not None or args.objects is not None:
+            raise cli.UsageError("--seed and --objects are for --sim runs")
 
 
 def goal_arguments(args, task: str) -> dict:
@@ -65,104 +95,130 @@ def goal_arguments(args, task: str) -> dict:
     return {}
 
 
-def check_args(args) -> None:
-    if args.policy.suffix != ".npz" or not args.policy.is_file():
-        raise cli.UsageError(f"--policy must be an exported .npz file, not {args.policy}")
-    if args.steps is not None and args.steps <= 0:
-        raise cli.UsageError(f"--steps must be positive, got {args.steps}")
-    if args.log is not None and args.log.suffix != ".npz":
-        raise cli.UsageError(f"--log must end in .npz, not {args.log.name!r}")
-    if args.log is not None and args.log.exists():
-        raise cli.UsageError(f"{args.log} exists; not overwriting it")
-    if args.period_s <= 0:
-        raise cli.UsageError(f"--period-s must be positive, got {args.period_s}")
-    if args.sim and (args.gan is not None or args.no_gan):
-        raise cli.UsageError("--sim feeds the simulator's own images: no --gan or --no-gan")
-    if args.sim and any(v is not None for v in (args.goal_angle_deg, args.path, args.z0_mm)):
-        raise cli.UsageError("--sim runs the simulated episode's own goal: no goal flags")
-    if not args.sim and (args.gan is None) == (not args.no_gan):
-        raise cli.UsageError("on the robot, give --gan DIR (or --no-gan to run without the translation)")
-    if not args.sim and (args.seed != 0 or args.objects != "estimate"):
-        raise cli.UsageError("--seed and --objects are for --sim runs")
+def _same(a, b) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        return str(a) == str(b)
+    return bool(np.allclose(np.asarray(a, float), np.asarray(b, float)))
 
 
-def _camera(source: str):
+def policy_env(policy):
+    """The env the policy was trained in (as evaluate rebuilds it), refused if its observation or control
+    settings are no longer the policy's."""
+    from bitouch_mjx.ppo import checkpoint, registry
+
+    try:
+        env = registry.make(policy.task, **checkpoint.run_env_overrides(policy.config))
+    except KeyError:
+        raise cli.UsageError(f"the policy's task {policy.task!r} is not known here") from None
+    except ValueError as e:
+        raise cli.UsageError(f"cannot rebuild the policy's env: {e}") from None
+    trained = policy.config.get("env_config", {})
+    for key in CONTROL_KEYS:
+        if key in trained and key in env.config and not _same(env.config[key], trained[key]):
+            raise cli.UsageError(f"{key} is {env.config[key]} here but {trained[key]} in the policy's training")
+    size = env.observation_size["proprio"][-1]
+    if size != policy.proprio_size:
+        raise cli.UsageError(f"the env's proprio has {size} values, the policy takes {policy.proprio_size}")
+    return env
+
+
+def build_loop(args, policy, env, opened: list):
+    """The loop and its rig; hardware opened is appended to `opened` (closed by the caller)."""
+    from bitouch_mjx.deploy import goals, loop, rigs
+    from bitouch_mjx.deploy.arms import ArmBridge
+
+    bridge = ArmBridge(env)
+    if args.sim:
+        rig = rigs.SimRig(bridge, seed=args.seed or 0)
+        factory = lambda tcp: goals.from_episode(env, rig.reset_info, tcp, rig.objects())  # noqa: E731
+        objects = (lambda tcp, tracker: rig.objects()) if args.objects == "true" else None
+        return loop.ControlLoop(policy, bridge, rig, factory, objects=objects, period_s=0.0), rig
+    goal = goal_arguments(args, policy.task)
+    try:  # the goal checked against the policy's training before any hardware is touched
+        goals.start(env, np.asarray(env.rest_tcp_task), **goal)
+    except ValueError as e:
+        raise cli.UsageError(str(e)) from None
+    translate = None
+    if args.gan is not None:
+        from absl import logging as absl_logging
+
+        from bitouch_mjx.deploy import gan as gan_lib
+
+        absl_logging.set_verbosity(absl_logging.ERROR)  # Orbax warns on stderr before a failed restore
+        try:
+            params, gan_config = gan_lib.load(args.gan)
+        except Exception as e:  # noqa: BLE001 - a missing, partial or foreign folder: one line
+            raise cli.UsageError(f"cannot read the GAN at {args.gan}: {e}") from None
+        translate = lambda images: gan_lib.translate(params, gan_config, images)  # noqa: E731
     from bitouch_mjx.deploy.camera import TactileCamera
+    from bitouch_mjx.deploy.mg400 import MG400
 
-    return TactileCamera(int(source) if source.isdigit() else source)
+    for host, box in zip((args.arm1, args.arm2), rigs.dobot_limits(bridge)):
+        opened.append(MG400(host, limits_mm=box, max_step_mm=SERVO_STEP_LIMIT[0], max_step_deg=SERVO_STEP_LIMIT[1]))
+    for source in (args.camera1, args.camera2):
+        opened.append(TactileCamera(int(source) if source.isdigit() else source))
+    rig = rigs.RealRig(opened[:2], opened[2:])
+    return loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, **goal), translate=translate,
+                            period_s=float(env.config.ctrl_dt), max_tracking_error=TRACKING_LIMIT), rig
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP: stop as Ctrl-C does, so the log is written."""
+
+
+def _stop(signum, frame):
+    raise Stopped(signal.Signals(signum).name)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    opened: list = []
     try:
         check_args(args)
         with cli.quiet_stdout():
-            from bitouch_mjx.deploy import goals, loop, numpy_policy, rigs
-            from bitouch_mjx.deploy.arms import ArmBridge
-            from bitouch_mjx.ppo import registry
+            from bitouch_mjx.deploy import loop, numpy_policy
         try:
             policy = numpy_policy.NumpyPolicy.load(args.policy)
-        except (OSError, ValueError, KeyError) as e:
+        except Exception as e:  # noqa: BLE001 - empty, truncated or foreign .npz: one line
             raise cli.UsageError(f"cannot read policy {args.policy}: {e}") from None
-        goal = {} if args.sim else goal_arguments(args, policy.task)
+        cli.use_compilation_cache()
+        env = policy_env(policy)
+        control, rig = build_loop(args, policy, env, opened)
     except cli.UsageError as e:
         return cli.fail(PROG, str(e))
-    cli.use_compilation_cache()
-    env = registry.make(policy.task, **policy.config.get("env_overrides", {}))
-    bridge = ArmBridge(env)
-    steps = args.steps or int(env.config.episode_length)
-    opened = []
-    try:
-        if args.sim:
-            rig = rigs.SimRig(env, seed=args.seed)
-            factory = lambda tcp: goals.from_episode(env, rig.reset_info, tcp, rig.objects())  # noqa: E731
-            objects = (lambda tcp, tracker: rig.objects()) if args.objects == "true" else None
-            control = loop.ControlLoop(policy, bridge, rig, factory, objects=objects, period_s=0.0)
-        else:
-            from bitouch_mjx.deploy import gan as gan_lib
-            from bitouch_mjx.deploy.mg400 import MG400
-
-            translate = None
-            if args.gan is not None:
-                params, gan_config = gan_lib.load(args.gan)
-                translate = lambda images: gan_lib.translate(params, gan_config, images)  # noqa: E731
-            limits = rigs.dobot_limits(bridge)
-            for host, box in ((args.arm1, limits[0]), (args.arm2, limits[1])):
-                opened.append(MG400(host, limits_mm=box))
-            cameras = [_camera(args.camera1), _camera(args.camera2)]
-            opened += cameras
-            rig = rigs.RealRig(opened[:2], cameras)
-            control = loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, **goal), translate=translate,
-                                       period_s=args.period_s)
-    except (ValueError, OSError, RuntimeError) as e:
+    except (OSError, RuntimeError, ValueError) as e:  # an arm or a camera that does not answer
         for thing in opened:
             thing.close()
         return cli.fail(PROG, str(e))
-    rc = 0
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
-        log = control.run(steps)
-    except KeyboardInterrupt:
-        log, rc = control.last_log, 130
-    except ValueError as e:  # a start outside the workspace, a target past the limits
-        log, rc = getattr(control, "last_log", None), cli.fail(PROG, str(e))
-    except (OSError, RuntimeError) as e:  # the link to an arm or a camera
-        cli.fail(PROG, str(e))
-        log, rc = control.last_log, 1  # not the user's input: the link to the hardware failed
+        log = control.run(args.steps or int(env.config.episode_length))
     finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         for thing in opened:
             thing.close()
-    if log is not None:
-        report(log, rig if args.sim else None)
-        if args.log is not None:
+    if args.log is not None:
+        try:
             print(f"log: {loop.save_log(log, args.log)} ({len(log)} steps)")
-    return rc
+        except OSError as e:
+            cli.fail(PROG, f"cannot write the log {args.log}: {e}")
+    report(log, rig if args.sim else None)
+    if isinstance(log.error, KeyboardInterrupt):
+        return 130
+    if log.error is not None:
+        # Before the first step (the start check, the first pose) it is the set-up's fault: 2; later, 1.
+        cli.fail(PROG, log.stopped_by)
+        return 2 if len(log) == 0 and isinstance(log.error, ValueError) else 1
+    return 0
 
 
 def report(log, sim_rig=None) -> None:
     steps = len(log)
     ms = 1e3 * float(np.median(log.compute_s)) if steps else 0.0
-    print(f"{log.task}: {steps} steps, {'success' if log.success else 'no success'} ({log.stopped_by}); "
-          f"{ms:.1f} ms of compute per step (median), {log.overruns} steps over the period")
+    read = "; the tracker read success" if log.success and not log.stopped_by.startswith("success") else ""
+    print(f"{log.task}: {steps} steps, stopped by {log.stopped_by}{read}; {ms:.1f} ms of compute per step (median), "
+          f"{log.overruns} steps over the period")
     if sim_rig is None or not steps:
         return
     truth, seen = sim_rig.objects(), np.asarray(log.objects[-1])

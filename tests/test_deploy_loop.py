@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bitouch_mjx import envs, run_robot
-from bitouch_mjx.deploy import arms, goals, loop, rigs
+from bitouch_mjx.deploy import arms, camera, goals, loop, mg400, rigs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -82,14 +82,12 @@ class FakeRig:
 
 
 class FakeClock:
-    """Moves `tick` seconds at each reading: the loop reads it three times a step (before and after its
-    compute, then to wait), so a step's compute reads as one tick and its work as three."""
+    """Time that moves only while the (fake) policy computes and while the loop sleeps."""
 
-    def __init__(self, tick):
-        self.now, self.tick, self.slept = 0.0, tick, []
+    def __init__(self):
+        self.now, self.slept = 0.0, []
 
     def __call__(self):
-        self.now += self.tick
         return self.now
 
     def sleep(self, s):
@@ -97,21 +95,24 @@ class FakeClock:
         self.now += s
 
 
-def forward_policy(seen):
+def forward_policy(seen, clock=None, compute_s=0.0):
     def policy(obs):
         seen.append(obs)
+        if clock is not None:
+            clock.now += compute_s
         return np.array([1.0, 0, 0, 0, 0, 0])  # arm1 forward at full speed, arm2 still
     return policy
 
 
 def test_the_loop_sends_the_policys_moves_and_gives_it_what_training_gave(env, bridge):
-    seen, rig = [], FakeRig(bridge)
-    clock = FakeClock(tick=0.01)
-    control = loop.ControlLoop(forward_policy(seen), bridge, rig, loop.tracker_factory(env, goal_angle=np.deg2rad(30)),
-                               period_s=0.1, clock=clock, sleep=clock.sleep)
+    seen, rig, clock = [], FakeRig(bridge), FakeClock()
+    control = loop.ControlLoop(forward_policy(seen, clock, 0.03), bridge, rig,
+                               loop.tracker_factory(env, goal_angle=np.deg2rad(30)), period_s=0.1, clock=clock,
+                               sleep=clock.sleep)
     start = rig.dobot.copy()
     log = control.run(5)
-    assert len(log) == 5 and log.stopped_by == "max_steps" and not log.success
+    assert len(log) == 5 and log.stopped_by == "max_steps" and not log.success and log.error is None
+    seen = seen[1:]  # the first call compiled everything without acting on it
     # 5 mm/s for 0.1 s a step: arm1's flange 0.5 mm further along its heading each step; arm2 stays
     heading = np.deg2rad(start[0, 3])
     for k, sent in enumerate(rig.sent, 1):
@@ -128,16 +129,26 @@ def test_the_loop_sends_the_policys_moves_and_gives_it_what_training_gave(env, b
     np.testing.assert_allclose(seen[0]["tactile"][0, :4], 1.0)
     np.testing.assert_allclose(seen[0]["tactile"][0, 4:], 0.0)
     np.testing.assert_allclose(seen[0]["tactile"][1], 0.0)
-    # One step per 0.1 s: each wait is the period less the step's 30 ms of (fake) work
+    # One step per 0.1 s: each wait is the period less the step's 30 ms of (fake) compute; the warm-up's
+    # 30 ms came before the first tick
     np.testing.assert_allclose(clock.slept, 0.07, atol=1e-9)
-    np.testing.assert_allclose(log.compute_s, 0.01, atol=1e-9)
+    np.testing.assert_allclose(log.compute_s, 0.03, atol=1e-9)
     assert log.overruns == 0
-    # Steps of 150 ms at a 100 ms period: no waiting, each counted late, none run early to catch up
-    clock = FakeClock(tick=0.05)
-    control = loop.ControlLoop(forward_policy([]), bridge, FakeRig(bridge),
+    # Steps of 150 ms at a 100 ms period: each counted late, and each late act still followed by a whole
+    # period before the next measurement (the arms never get less time than in training)
+    clock = FakeClock()
+    control = loop.ControlLoop(forward_policy([], clock, 0.15), bridge, FakeRig(bridge),
                                loop.tracker_factory(env, goal_angle=np.deg2rad(30)), clock=clock, sleep=clock.sleep)
     log = control.run(4)
-    assert log.overruns == 4 and clock.slept == []
+    assert log.overruns == 4 and clock.slept == [0.1] * 4
+    with pytest.raises(ValueError, match="finite"):
+        loop.ControlLoop(forward_policy([]), bridge, FakeRig(bridge), None, period_s=float("nan"))
+
+
+def _sure_tracker(env, tcp):
+    tracker = goals.start(env, tcp, goal_angle=np.deg2rad(30))
+    tracker.update = lambda tcp, objects: setattr(tracker, "success", True)
+    return tracker
 
 
 def test_the_loop_stops_at_the_trackers_success(env, bridge):
@@ -153,6 +164,12 @@ def test_the_loop_stops_at_the_trackers_success(env, bridge):
     assert log.success and log.stopped_by == "success" and len(log) == 19
     np.testing.assert_allclose(log.proprio[-1][-3:], [np.cos(np.deg2rad(-60)), np.sin(np.deg2rad(-60)),
                                                      np.deg2rad(-60)], atol=1e-6)
+    # A success read from the TCPs' estimate is marked as such
+    control = loop.ControlLoop(lambda obs: np.zeros(6), bridge, FakeRig(bridge),
+                               loop.tracker_factory(env, goal_angle=np.deg2rad(30)), period_s=0.0)
+    control.tracker_factory = lambda tcp: _sure_tracker(env, tcp)
+    log = control.run(5)
+    assert log.stopped_by == "success (estimated)" and len(log) == 1
 
 
 def test_an_estimated_gather_does_not_end_the_run_but_a_tracked_one_does():
@@ -178,10 +195,8 @@ def test_a_failing_arm_stops_the_loop_and_the_steps_taken_are_kept(env, bridge, 
     rig = FakeRig(bridge, fail_at=3)
     control = loop.ControlLoop(forward_policy([]), bridge, rig, loop.tracker_factory(env, goal_angle=np.deg2rad(30)),
                                period_s=0.0)
-    with pytest.raises(OSError, match="arm2"):
-        control.run(10)
-    log = control.last_log
-    assert len(log) == 3 and log.stopped_by == "OSError: link to arm2 lost"
+    log = control.run(10)
+    assert len(log) == 3 and log.stopped_by == "OSError: link to arm2 lost" and isinstance(log.error, OSError)
     path = loop.save_log(log, tmp_path / "run.npz")
     with np.load(path) as data:
         assert data["action"].shape == (3, 6) and data["tactile"].shape == (3, 2, 8, 8)
@@ -193,13 +208,18 @@ def test_a_start_outside_the_workspace_and_bad_images_are_refused(env, bridge):
     rig = FakeRig(bridge)
     rig.dobot = rig.dobot + [0.0, 0.0, 30.0, 0.0]  # 30 mm above bi_reorient's working plane
     control = loop.ControlLoop(lambda obs: np.zeros(6), bridge, rig, loop.tracker_factory(env, goal_angle=0.6))
-    with pytest.raises(ValueError, match="outside the task's workspace"):
-        control.run(3)
+    log = control.run(3)
+    assert len(log) == 0 and "outside the task's workspace" in log.stopped_by and rig.sent == []
     rig = FakeRig(bridge)
     rig.frame = np.zeros((3, 128, 128))
-    control = loop.ControlLoop(lambda obs: np.zeros(6), bridge, rig, loop.tracker_factory(env, goal_angle=0.6))
-    with pytest.raises(ValueError, match=r"not \(2, H, W\)"):
-        control.run(3)
+    log = loop.ControlLoop(lambda obs: np.zeros(6), bridge, rig, loop.tracker_factory(env, goal_angle=0.6)).run(3)
+    assert len(log) == 0 and "not (2, H, W)" in log.stopped_by and rig.sent == []
+    # An arm that does not follow its targets stops the run at once
+    rig = FakeRig(bridge)
+    rig.act = lambda action, dobot: rig.sent.append(dobot)  # sent, never reached
+    log = loop.ControlLoop(forward_policy([]), bridge, rig, loop.tracker_factory(env, goal_angle=0.6),
+                           period_s=0.0, max_tracking_error=(0.3, 5.0)).run(5)
+    assert len(log) == 1 and log.stopped_by.startswith("arm1 is 0.5 mm"), log.stopped_by
 
 
 def test_the_mg400_limits_are_the_tasks_workspace_in_each_arms_frame(bridge):
@@ -215,34 +235,79 @@ def test_the_mg400_limits_are_the_tasks_workspace_in_each_arms_frame(bridge):
         assert np.all((limits[arm][:, 0] <= inside[arm, :3]) & (inside[arm, :3] <= limits[arm][:, 1]))
 
 
-class FakeArm:
-    def __init__(self, pose):
-        self.pose, self.sent = np.asarray(pose, float), []
+class FakeMG400:
+    """deploy.mg400.MG400 as run_robot makes it, over no network: each ServoP is where the arm then is."""
+    made: list = []
+    start_poses = None
+
+    def __init__(self, host, limits_mm=None, max_step_mm=5.0, max_step_deg=5.0):
+        self.limits_mm, self.max_step = np.asarray(limits_mm), (max_step_mm, max_step_deg)
+        self.pose = np.array(FakeMG400.start_poses[len(FakeMG400.made)], float)
+        self.sent, self.mode, self.interrupt_at, self.closed = [], 5, None, False
+        FakeMG400.made.append(self)
 
     def feedback(self):
-        return type("Feedback", (), {"pose": np.r_[self.pose, 0.0, 0.0]})()
+        return mg400.Feedback(self.mode, np.zeros(4), np.r_[self.pose, 0.0, 0.0])
 
     def servo_p(self, x, y, z, r):
+        if self.interrupt_at == len(self.sent):
+            raise KeyboardInterrupt
+        assert np.all((self.limits_mm[:, 0] <= [x, y, z]) & ([x, y, z] <= self.limits_mm[:, 1]))
         self.sent.append((x, y, z, r))
+        self.pose = np.array([x, y, z, r])
+
+    def close(self):
+        self.closed = True
 
 
-class FakeCamera:
+class FakeCapture:
+    """cv2.VideoCapture of a TacTip whose whole crop is bright."""
+
+    def __init__(self, source):
+        self.frame = np.zeros((480, 640, 3), np.uint8)
+        self.frame[105:425, 160:480] = 255
+
+    def isOpened(self):
+        return True
+
+    def set(self, *args):
+        return True
+
+    def grab(self):
+        return True
+
     def read(self):
-        frame = np.zeros((480, 640, 3), np.uint8)
-        frame[105:425, 160:480] = 255  # the whole crop bright
-        return frame
+        return True, self.frame.copy()
+
+    def release(self):
+        pass
 
 
-def test_the_real_rig_reads_feedback_poses_and_camera_frames_and_servos_each_arm():
-    arm_pair = [FakeArm([300, 0, 10, 5]), FakeArm([280, 5, 12, -5])]
-    rig = rigs.RealRig(arm_pair, [FakeCamera(), FakeCamera()])
+def test_the_real_rig_reads_feedback_poses_and_camera_frames_and_servos_each_arm(monkeypatch):
+    monkeypatch.setattr(camera.cv2, "VideoCapture", FakeCapture)
+    FakeMG400.made, FakeMG400.start_poses = [], [[300, 0, 10, 5], [280, 5, 12, -5]]
+    arm_pair = [FakeMG400("a", limits_mm=[[0, 400]] * 3), FakeMG400("b", limits_mm=[[0, 400]] * 3)]
+    rig = rigs.RealRig(arm_pair, [camera.TactileCamera(0), camera.TactileCamera(1)])
     np.testing.assert_allclose(rig.poses(), [[300, 0, 10, 5], [280, 5, 12, -5]])
-    images = rig.images()
-    assert images.shape == (2, 128, 128) and 0.0 <= images.min() and images.max() <= 1.0
+    images = rig.images()  # TactileCamera.read's preprocessed images, as they are
+    np.testing.assert_array_equal(images, np.stack([camera.preprocess(FakeCapture(0).frame)] * 2))
     rig.act(np.zeros(6), np.array([[301, 0, 10, 5], [281, 5, 12, -5]]))
     assert arm_pair[0].sent == [(301, 0, 10, 5)] and arm_pair[1].sent == [(281, 5, 12, -5)]
+    arm_pair[1].mode = 9  # Dobot's ERROR
+    with pytest.raises(RuntimeError, match="arm2 reports robot mode 9, not 5 \\(enabled\\) or 7 \\(running\\)"):
+        rig.poses()
     with pytest.raises(ValueError, match="two arms"):
-        rigs.RealRig(arm_pair[:1], [FakeCamera()])
+        rigs.RealRig(arm_pair[:1], [None])
+
+
+@pytest.fixture
+def fake_hardware(monkeypatch):
+    """run_robot's real path on fake arms (starting at the policy's rest TCPs) and fake cameras."""
+    monkeypatch.setattr(camera.cv2, "VideoCapture", FakeCapture)
+    monkeypatch.setattr(mg400, "MG400", FakeMG400)
+    bridge = arms.ArmBridge(envs.make("bi_reorient", image_size=64))
+    FakeMG400.made, FakeMG400.start_poses = [], bridge.dobot_poses(bridge.env.rest_tcp)
+    return FakeMG400.made
 
 
 @pytest.fixture(scope="module")
@@ -259,13 +324,32 @@ def test_the_shipped_reorient_policy_runs_the_loop_against_the_simulator(reorien
     log_path = tmp_path / "sim.npz"
     assert run_robot.main(["--policy", str(reorient_npz), "--sim", "--log", str(log_path)]) == 0
     out = capsys.readouterr().out
-    assert "bi_reorient:" in out and "success (success)" in out, out
+    assert "bi_reorient:" in out and "stopped by success (estimated)" in out, out
     ended = out.split("simulator: its episode ended at step ")[1].splitlines()[0]
     metrics = dict(item.rsplit(" ", 1) for item in ended.split(": ", 1)[1].split(", "))
     assert float(metrics["success"]) == 1.0
     assert float(metrics["orientation_error_deg"]) < 3.4 and float(metrics["translation_error_mm"]) < 10.2, metrics
     mm, deg = out.split("simulator's truth: ")[1].split(" (")[0].split(", ")
     assert float(mm.removesuffix(" mm")) < 2.0 and float(deg.removesuffix("°")) < 2.3  # the subgoal tolerance
+    # Step by step with the true object poses, the loop's observation is the env's own
+    from bitouch_mjx.deploy import numpy_policy
+
+    policy = numpy_policy.NumpyPolicy.load(reorient_npz)
+    sim_env = run_robot.policy_env(policy)
+    sim_bridge = arms.ArmBridge(sim_env)
+    rig = rigs.SimRig(sim_bridge, seed=0)
+    checked = []
+
+    def checking(obs):
+        np.testing.assert_allclose(obs["proprio"], np.asarray(rig.state.obs["proprio"]), atol=1e-5)
+        checked.append(True)
+        return policy(obs)
+
+    control = loop.ControlLoop(checking, sim_bridge, rig,
+                               lambda tcp: goals.from_episode(sim_env, rig.reset_info, tcp, rig.objects()),
+                               objects=lambda tcp, tracker: rig.objects(), period_s=0.0)
+    steps = control.run(20)
+    assert steps.error is None and len(steps) == 20 and len(checked) == 21
     with np.load(log_path) as data:
         n = data["action"].shape[0]
         assert 20 < n < 400 and data["tactile"].shape == (n, 2, 64, 64) and bool(data["success"])
@@ -282,6 +366,10 @@ def test_the_shipped_reorient_policy_runs_the_loop_against_the_simulator(reorien
     (["--policy", "{npz}", "--sim", "--steps", "0"], "--steps must be positive"),
     (["--policy", "{npz}", "--sim", "--log", "{npz}"], "exists; not overwriting"),
     (["--policy", "{npz}", "--no-gan", "--goal-angle-deg", "40", "--seed", "3"], "are for --sim runs"),
+    (["--policy", "{npz}", "--sim", "--log", "/nonexistent/dir/x.npz"], "does not exist"),
+    # checked against the policy's training before any arm is connected (192.0.2.1 is never routed)
+    (["--policy", "{npz}", "--no-gan", "--goal-angle-deg", "120", "--arm1", "192.0.2.1"], "outside the trained"),
+    (["--policy", "{npz}", "--no-gan", "--goal-angle-deg", "nan", "--arm1", "192.0.2.1"], "must be a finite"),
 ])
 def test_run_robot_rejects_bad_input_with_one_line(argv, message, reorient_npz, capsys):
     argv = [a.replace("{npz}", str(reorient_npz)) for a in argv]
@@ -296,3 +384,57 @@ def test_run_robot_reports_an_unreachable_arm_in_one_line(reorient_npz, capsys):
     assert run_robot.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert "cannot connect to the MG400 at 192.0.2.1" in err and len(err.splitlines()) == 1, err
+
+
+def test_run_robot_drives_the_arms_and_writes_the_log(reorient_npz, fake_hardware, tmp_path, capsys):
+    log_path = tmp_path / "real.npz"
+    argv = ["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40", "--steps", "3", "--log", str(log_path)]
+    assert run_robot.main(argv) == 0
+    assert [len(arm.sent) for arm in fake_hardware] == [3, 3] and all(arm.closed for arm in fake_hardware)
+    assert fake_hardware[0].max_step == run_robot.SERVO_STEP_LIMIT
+    with np.load(log_path) as data:
+        assert data["action"].shape == (3, 6) and str(data["stopped_by"]) == "max_steps"
+        seen = loop.resize(np.stack([camera.preprocess(FakeCapture(0).frame)] * 2), 64)
+        np.testing.assert_allclose(data["tactile"][0], seen)  # the cameras' images, at the policy's 64²
+    # the first ServoP within one full-speed step of where the arm was: 5 mm/s along x and y each
+    # (0.5·√2 mm in 0.1 s), 10°/s (1°)
+    step = np.array(fake_hardware[0].sent[0]) - FakeMG400.start_poses[0]
+    assert np.linalg.norm(step[:3]) <= 0.5 * np.sqrt(2) + 1e-3 and abs(step[3]) <= 1.0 + 1e-3
+
+
+def test_ctrl_c_on_the_robot_keeps_the_log(reorient_npz, fake_hardware, tmp_path, monkeypatch, capsys):
+    log_path = tmp_path / "real.npz"
+    init = FakeMG400.__init__
+
+    def interrupting(self, *a, **k):
+        init(self, *a, **k)
+        self.interrupt_at = 2 if len(FakeMG400.made) == 1 else None  # arm1's third ServoP
+
+    monkeypatch.setattr(FakeMG400, "__init__", interrupting)
+    argv = ["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40", "--log", str(log_path)]
+    assert run_robot.main(argv) == 130
+    with np.load(log_path) as data:
+        assert data["action"].shape[0] == 2 and str(data["stopped_by"]).startswith("KeyboardInterrupt")
+    assert all(arm.closed for arm in fake_hardware)
+
+
+def test_an_arm_in_error_mode_is_not_driven(reorient_npz, fake_hardware, monkeypatch, capsys):
+    init = FakeMG400.__init__
+
+    def erroring(self, *a, **k):
+        init(self, *a, **k)
+        self.mode = 9
+
+    monkeypatch.setattr(FakeMG400, "__init__", erroring)
+    assert run_robot.main(["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "arm1 reports robot mode 9" in err and len(err.splitlines()) == 1, err
+    assert [arm.sent for arm in fake_hardware] == [[], []]
+
+
+def test_run_robot_rejects_an_unreadable_policy(tmp_path, capsys):
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    assert run_robot.main(["--policy", str(empty), "--sim"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot read policy" in err and len(err.splitlines()) == 1, err

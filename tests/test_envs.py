@@ -770,45 +770,68 @@ def _move_object(env, d, xyz, yaw):
     return d.replace(qpos=q.at[adr + 3:adr + 7].set(jnp.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])))
 
 
-@pytest.mark.parametrize("task", envs.TASKS)
+@pytest.mark.parametrize("task", [*envs.TASKS, "bi_gather_tcps"])
 def test_the_robots_goal_tracker_advances_as_task_step_does(task):
-    # deploy.goals mirrors each task's goal advance: fed the same object poses step by step, its goal
-    # observation and success must stay the env's, through every subgoal to success.
+    # deploy.goals mirrors each task's goal advance and its failure ends: fed the same object poses step by
+    # step, its goal observation, success and failure must stay the env's, through every subgoal to success.
     from bitouch_mjx.deploy import goals
 
-    env, reset, _ = compiled(task)
+    if task == "bi_gather_tcps":  # the shipped policy's line: through the TCPs
+        task, env = "bi_gather", envs.make("bi_gather", image_size=32, gum_line="tcps")
+        state = jax.jit(env.reset)(jax.random.PRNGKey(8))
+        info, d0 = dict(state.info), state.pipeline_state
+    else:
+        env, reset, _ = compiled(task)
+        state = reset(jax.random.split(jax.random.PRNGKey(12), N))
+        info, d0 = info_of(state, 0), jax.tree.map(lambda x: x[0], state.pipeline_state)
     c = env.config
-    state = reset(jax.random.split(jax.random.PRNGKey(12), N))
-    info = info_of(state, 0)
-    d0 = jax.tree.map(lambda x: x[0], state.pipeline_state)
     tcp = jnp.asarray(env.rest_tcp_task)
-    tracker = goals.from_episode(env, info, tcp, np.asarray(env.object_poses(d0)))
+    start = np.asarray(env.object_poses(d0))
     task_step = jax.jit(env.task_step)
-    z = float(env.object_poses(d0)[0, 2])
+    z = float(start[0, 2])
     if task == "bi_reorient":
         g = float(info["goal_angle"])
-        path = [((0, 0, z), g * k / c.n_subgoals) for k in range(1, c.n_subgoals + 1)] + [((0, 0, z), g)] * (c.hold_steps - 1)
+        path = [((0, 0, z), g * k / c.n_subgoals) for k in range(1, c.n_subgoals + 1)]
+        path += [((0, 0, z), g)] * (c.hold_steps - 1)
+        off = ((0.1, 0.0, z), 0.0)  # drifted 100 mm from its start: the env ends the episode
     elif task == "bi_push":
         p, th = (np.asarray(a) for a in env.goals(info))
-        start = int(info["goal_index"])
-        path = [((*p[i], z), float(th[i])) for i in range(start, c.n_goals)]
+        first = int(info["goal_index"])
+        path = [((*p[i], z), float(th[i])) for i in range(first, c.n_goals)]
+        off = ((*(p[first] + [0.0, 0.15]), z), 0.0)  # 150 mm off the path
     elif task == "bi_lift":
         path = [((0, 0, z + c.goal_spacing_m * k + 0.004), 0.0) for k in range(c.n_goals)]
+        off = ((0.0, 0.0, float(tcp[:, 2].mean()) - 0.05), 0.0)  # dropped: 50 mm below the sensors
     else:  # bi_gather: cube 1 moves, the line is rebuilt at step h, then the cubes meet
         info = dict(info, t=jnp.asarray(c.gum_interval - 3, jnp.int32))
-        tracker.steps = c.gum_interval - 3
-        cube2 = np.asarray(env.object_poses(d0))[1, :2]
+        cube2 = start[1, :2]
         path = [((-0.05, -0.01, z), 0.1)] * 3 + [((*(cube2 - [0.08, 0.0]), z), 0.0)]
+        off = ((-0.05, -0.01, -0.1), 0.0)  # fallen off the table
     success = {"bi_lift": "goal_reached"}.get(task, "success")
-    seen = []
+
+    def tracker_at(steps):
+        tracker = goals.from_episode(env, info, tcp, start)
+        tracker.steps = steps
+        return tracker
+
+    # One step to an off pose: both end the episode as a failure
+    d = _move_object(env, d0, *off)
+    _, done, m, _ = task_step(d, info, tcp)
+    tracker = tracker_at(int(info.get("t", 0)))
+    tracker.update(tcp, np.asarray(env.object_poses(d)))
+    assert bool(done) and not bool(m[success]) and tracker.failed and not tracker.success
+    # The path to success
+    tracker, seen, step_info = tracker_at(int(info.get("t", 0))), [], info
     for xyz, yaw in path + path[-1:]:  # and one step past success: the goal counters stop where the env's do
         d = _move_object(env, d0, xyz, yaw)
-        _, _, m, info = task_step(d, info, tcp)
+        _, done, m, step_info = task_step(d, step_info, tcp)
         tracker.update(tcp, np.asarray(env.object_poses(d)))
-        want = np.asarray(env.goal_obs(dict(info, target=info["target"])))
-        assert np.allclose(tracker.observation(info["target"]), want, atol=1e-6), (xyz, yaw)
+        want = np.asarray(env.goal_obs(dict(step_info, target=step_info["target"])))
+        assert np.allclose(tracker.observation(step_info["target"]), want, atol=1e-6), (xyz, yaw)
         assert tracker.success == bool(m[success]), (xyz, yaw)
+        assert tracker.failed == (bool(done) and not bool(m[success])), (xyz, yaw)
         seen.append(tracker.success)
     assert seen[-2:] == [True, True] and not any(seen[:-2]), seen
-    if task == "bi_gather":  # rebuilt through the moved cube at t = h
-        assert np.allclose(tracker.info["gum"][0], [-0.05, -0.01] + (cube2 - [-0.05, -0.01]) / 11, atol=1e-6)
+    if task == "bi_gather":  # rebuilt at t = h through the moved cube, or through the TCPs
+        a, b = ((-0.05, -0.01), cube2) if c.gum_line == "objects" else np.asarray(tcp)[:, :2]
+        assert np.allclose(tracker.info["gum"][0], np.asarray(a) + (np.asarray(b) - a) / 11, atol=1e-6)

@@ -1,20 +1,22 @@
 """Each task's goal on the robot: the goal part of `proprio`, advanced as the env advances it in training.
 
 In simulation a task's subgoals advance on the object's true pose (bi_reorient on its angle, bi_push on its
-position, bi_lift on its height). The robot has no such measurement, so each tracker here takes an object
-estimate: by default the one the two TCPs give (the object sits between the sensors: its angle is the
-normal to the line through them, its position their midpoint pushed out to the faces they touch), or any
-better source the user has, e.g. an overhead ArUco tracker, in the same (n_obj, 4) form. bi_gather needs
-no estimate to act: its target line runs through the TCPs (the paper's real-world choice); the estimate
-only decides when the cubes count as gathered.
+position, bi_lift on its height), and its episode ends on the object too (drift, leaving the path, a drop).
+The robot has no such measurement, so each tracker here takes an object estimate: by default the one the
+two TCPs give (the object sits between the sensors: its angle is the normal to the line through them, its
+position their midpoint pushed out to the faces they touch), or any better source the user has, e.g. an
+overhead ArUco tracker, in the same (n_obj, 4) form. bi_gather needs no estimate to act: its target line
+runs through the TCPs (the paper's real-world choice); the estimate only says when the cubes met.
 
     tracker = goals.start(env, tcp_task, goal_angle=np.deg2rad(60))   # bi_reorient; see start()
     proprio_goal = tracker.observation(target_world)                  # as env.goal_obs(info)
     tracker.update(tcp_task, tracker.estimate(tcp_task))              # after each control step
+    tracker.success, tracker.failed                                   # as the env's episode would end
 
 The observation is the env's own `goal_obs` on an info dict built as reset_task builds it, so it cannot
-drift from training's; the few lines that advance a goal mirror task_step, and tests/test_envs.py checks
-them step by step against the env fed the same object poses. Poses are task frame (x, y, z, yaw), metres.
+drift from training's; the few lines that advance a goal or end an episode mirror task_step, and
+tests/test_envs.py checks them step by step against the env fed the same object poses. Poses are task
+frame (x, y, z, yaw), metres and radians.
 """
 from __future__ import annotations
 
@@ -51,15 +53,26 @@ def _goal_obs(env):
     return jax.jit(env.goal_obs)  # eagerly bi_push's takes ~5 ms of the 100 ms step (its path and frame)
 
 
+_path_distance = jax.jit(bi_push.distance_to_path, static_argnums=(3, 4))
+
+
+def _finite(name, value) -> float:
+    value = float(value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value}")
+    return value
+
+
 class GoalTracker:
     """A task's goal state; `info` holds the keys the env's goal_obs reads."""
 
-    # Whether success read from the TCPs' estimate may end a run (see GatherTracker).
+    # Whether a success read from the TCPs' estimate ends a run: not where the TCPs alone would make it
+    # (bi_lift's rise at a constant speed) or cannot see it (bi_gather's cubes), see the subclasses.
     estimate_ends_run = True
 
     def __init__(self, env, info: dict):
         self.env, self.config, self.info = env, env.config, dict(info)
-        self.steps, self.success = 0, False
+        self.steps, self.success, self.failed = 0, False, False
 
     def observation(self, target_world) -> np.ndarray:
         info = {k: jnp.asarray(v) for k, v in self.info.items()}
@@ -79,6 +92,10 @@ class GoalTracker:
 
 
 class ReorientTracker(GoalTracker):
+    def __init__(self, env, info, start_xy):
+        super().__init__(env, info)
+        self.start_xy = np.asarray(start_xy, np.float64)  # the env's p_obj0: drift is measured from here
+
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
         th_goal = info["goal_angle"] * info["subgoal"] / c.n_subgoals
@@ -87,9 +104,16 @@ class ReorientTracker(GoalTracker):
         info["subgoal"] += int(at_goal and not last)
         info["hold"] = info["hold"] + 1 if at_goal and last else 0
         self.success = info["hold"] >= c.hold_steps
+        drift = np.linalg.norm(objects[0, :2] - self.start_xy)
+        self.failed = (drift > c.max_drift_m or objects[0, 2] < 0.0) and not self.success
 
 
 class PushTracker(GoalTracker):
+    def __init__(self, env, info):
+        super().__init__(env, info)
+        goals, _ = env.goals({k: jnp.asarray(v) for k, v in info.items()})
+        self.goal_points = np.asarray(goals)  # fixed for the episode
+
     def estimate(self, tcp_task):
         tcp = np.asarray(tcp_task, np.float64)
         yaw = _mean_angle(tcp[:, 3])  # both sensors push along the bar's normal, from behind its back face
@@ -98,20 +122,28 @@ class PushTracker(GoalTracker):
 
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
-        goals, _ = self.env.goals({k: jnp.asarray(v) for k, v in info.items()})
         i = min(info["goal_index"], c.n_goals - 1)
-        reached = np.linalg.norm(np.asarray(goals)[i] - objects[0, :2]) < c.goal_tolerance_m
+        reached = np.linalg.norm(self.goal_points[i] - objects[0, :2]) < c.goal_tolerance_m
         info["goal_index"] += int(reached and info["goal_index"] < c.n_goals)
         self.success = info["goal_index"] >= c.n_goals
+        error = float(_path_distance(jnp.asarray(objects[0, :2], jnp.float32), info["path_kind"], info["path_param"],
+                                     c.sine_period_m, (c.path_x_m[0], c.path_x_m[1] + 0.05)))
+        self.failed = error > c.max_path_error_m and not self.success
 
 
 class LiftTracker(GoalTracker):
+    # The TCPs rise at lift_speed_mps whatever the policy does, so an estimated height is a clock: the
+    # estimate reached the top goal at step 343 with no object held at all.
+    estimate_ends_run = False
+
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
         z_goal = info["z0"] + c.goal_spacing_m * min(info["goal_index"], c.n_goals - 1)
         reached = abs(objects[0, 2] - z_goal) < c.goal_tolerance_m
         info["goal_index"] += int(reached and info["goal_index"] < c.n_goals)
         self.success = info["goal_index"] >= c.n_goals
+        dropped = objects[0, 2] < tcp[:, 2].mean() - c.drop_lag_m or np.linalg.norm(objects[0, :2]) > 0.1
+        self.failed = dropped and not self.success
 
 
 class GatherTracker(GoalTracker):
@@ -127,48 +159,63 @@ class GatherTracker(GoalTracker):
         xy = tcp[:, :2] + reach * _unit(tcp[:, 3])
         return np.concatenate([xy, tcp[:, 2:3], tcp[:, 3:4]], -1)
 
+    def line(self, a, b) -> np.ndarray:
+        return np.asarray(bi_gather.gum_points(jnp.asarray(a), jnp.asarray(b), self.config.gum_points))
+
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
         if self.steps % c.gum_interval == 0:  # the env's t counts control steps from 1, as self.steps
             ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
-            info["gum"] = np.asarray(bi_gather.gum_points(jnp.asarray(ends[0]), jnp.asarray(ends[1]), c.gum_points))
+            info["gum"] = self.line(*ends)
         self.success = np.linalg.norm(objects[0, :2] - objects[1, :2]) < c.success_distance_m
+        self.failed = bool(np.any(objects[:, 2] < -0.05)) and not self.success
 
 
 def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path: tuple[str, float] | None = None,
           z0: float | None = None) -> GoalTracker:
-    """A task's tracker at the start of an episode, from the measured TCPs (task frame).
+    """A task's tracker at the start of an episode, from the measured TCPs (task frame); ValueError for a
+    goal the policy was not trained on.
 
     bi_reorient: goal_angle (rad, signed: + counter-clockwise), required. bi_push: path = ("linear", slope k)
     or ("sinusoidal", amplitude a in m), required; goals start at the path's first. bi_lift: z0, the
     object's start centre height (m, task frame), default the TCPs' mean height (they squeeze it there).
     bi_gather: nothing; the first target line runs through the cubes (`objects`, default the estimate)
-    or, with gum_line=tcps, through the TCPs, as reset_task draws it.
+    or, with gum_line=tcps, through the TCPs, as reset_task draws it. `objects` also gives bi_reorient
+    the start position its drift is measured from.
     """
     tcp = np.asarray(tcp_task, np.float64)
     c = env.config
     if env.task == "bi_reorient":
         if goal_angle is None:
             raise ValueError("bi_reorient needs a goal angle")
+        goal_angle = _finite("the goal angle", goal_angle)
         lo, hi = np.deg2rad(c.goal_angle_deg)
         if not lo - 1e-6 <= abs(goal_angle) <= hi + 1e-6:
             raise ValueError(f"goal angle {np.rad2deg(goal_angle):.1f}° is outside the trained "
                              f"±[{c.goal_angle_deg[0]:g}, {c.goal_angle_deg[1]:g}]°")
-        return ReorientTracker(env, dict(goal_angle=float(goal_angle), subgoal=1, hold=0))
+        sign = {"ccw": 1.0, "cw": -1.0}.get(c.goal_direction)
+        if sign is not None and np.sign(goal_angle) != sign:
+            raise ValueError(f"the policy was trained on {c.goal_direction} goals only; "
+                             f"{np.rad2deg(goal_angle):.1f}° is the other way")
+        start_xy = (_held_object(tcp) if objects is None else np.asarray(objects, np.float64))[0, :2]
+        return ReorientTracker(env, dict(goal_angle=goal_angle, subgoal=1, hold=0), start_xy)
     if env.task == "bi_push":
         if path is None:
             raise ValueError("bi_push needs a path: linear with a slope, or sinusoidal with an amplitude (m)")
         kind, param = path
         if kind not in bi_push.PATH_KINDS:
             raise ValueError(f"path must be one of {tuple(bi_push.PATH_KINDS)}, got {kind!r}")
-        return PushTracker(env, dict(path_kind=bi_push.PATH_KINDS[kind], path_param=float(param), goal_index=0))
+        param = _finite("the path parameter", param)
+        lo, hi = c.linear_slope if kind == "linear" else c.sine_amplitude_m
+        if not lo - 1e-9 <= param <= hi + 1e-9:
+            raise ValueError(f"the {kind} path's parameter {param:g} is outside the trained [{lo:g}, {hi:g}]")
+        return PushTracker(env, dict(path_kind=bi_push.PATH_KINDS[kind], path_param=param, goal_index=0))
     if env.task == "bi_lift":
-        return LiftTracker(env, dict(goal_index=0, z0=float(tcp[:, 2].mean() if z0 is None else z0)))
+        return LiftTracker(env, dict(goal_index=0, z0=_finite("z0", tcp[:, 2].mean() if z0 is None else z0)))
     if env.task == "bi_gather":
         tracker = GatherTracker(env, {})
         objects = tracker.estimate(tcp) if objects is None else np.asarray(objects, np.float64)
-        ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
-        tracker.info["gum"] = np.asarray(bi_gather.gum_points(jnp.asarray(ends[0]), jnp.asarray(ends[1]), c.gum_points))
+        tracker.info["gum"] = tracker.line(*(objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]))
         return tracker
     raise ValueError(f"no goal tracker for task {env.task!r}")
 
@@ -176,7 +223,9 @@ def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path:
 def from_episode(env, info: dict, tcp_task, objects=None) -> GoalTracker:
     """The tracker of a simulated episode's own goal (its reset info), for runs against the simulator."""
     if env.task == "bi_reorient":
-        return start(env, tcp_task, goal_angle=float(info["goal_angle"]))
+        tracker = start(env, tcp_task, objects, goal_angle=float(info["goal_angle"]))
+        tracker.start_xy = np.asarray(info["p_obj0"], np.float64)
+        return tracker
     if env.task == "bi_push":
         kind = {v: k for k, v in bi_push.PATH_KINDS.items()}[int(info["path_kind"])]
         tracker = start(env, tcp_task, path=(kind, float(info["path_param"])))

@@ -7,16 +7,17 @@ Each step does what env.step and the env's observation do in training, in the sa
     action  = policy(images, proprio)                   # NumpyPolicy, its deterministic action
     target  = bridge.integrate(target, action)          # from the last target, clamped to the workspace
     rig.act(action, bridge.dobot_poses(target))         # real: ServoP on both arms; sim: env.step
-    ... wait for the next tick, measure, tracker.update(measured TCPs, object estimate)
+    ... wait for the next tick, measure, tracker.update(measured TCPs, object poses)
 
-It stops when the tracker reports success (for bi_gather only with an object source other than the TCPs'
-estimate), after `max_steps`, or on any error; the log of every step taken is returned then, and
-`save_log` writes it. A rig is anything with poses(), images(), act(): see
-deploy.rigs for the real pair of MG400s with cameras and for the simulator.
+`run` returns the log of every step taken, whatever stopped it: the task's success or failure as the
+tracker reads it (a success read from the TCPs' estimate only where the tracker trusts it), `max_steps`,
+the arms straying from their targets, Ctrl-C or any error (then in `log.error`). `save_log` writes it.
+A rig is anything with poses(), images(), act(): see deploy.rigs.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from pathlib import Path
@@ -45,20 +46,21 @@ class Log:
     tactile: list = dataclasses.field(default_factory=list)  # (2, s, s) the policy's input
     proprio: list = dataclasses.field(default_factory=list)
     action: list = dataclasses.field(default_factory=list)
-    target: list = dataclasses.field(default_factory=list)  # (2, 4) world TCP targets sent
-    measured: list = dataclasses.field(default_factory=list)  # (2, 4) task-frame TCPs after the step
-    objects: list = dataclasses.field(default_factory=list)  # the object poses the tracker was given
+    target_world: list = dataclasses.field(default_factory=list)  # (2, 4) the TCP targets sent
+    measured_task: list = dataclasses.field(default_factory=list)  # (2, 4) the TCPs after the step
+    objects: list = dataclasses.field(default_factory=list)  # (n_obj, 4) the object poses the tracker was given
     compute_s: list = dataclasses.field(default_factory=list)  # the loop's own work a step, rig calls excluded
-    overruns: int = 0  # steps that took longer than the period (the next then starts late, not early)
+    overruns: int = 0  # steps that took longer than the period (the next then waited a whole period)
     success: bool = False
     stopped_by: str = ""
+    error: BaseException | None = None  # what stopped the run, if not the loop itself
 
     def __len__(self):
         return len(self.action)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(getattr(self, k), np.float32) for k in
-               ("tactile", "proprio", "action", "target", "measured", "objects", "compute_s")}
+               ("tactile", "proprio", "action", "target_world", "measured_task", "objects", "compute_s")}
         out.update(task=np.asarray(self.task), success=np.asarray(self.success), stopped_by=np.asarray(self.stopped_by),
                    overruns=np.asarray(self.overruns))
         return out
@@ -68,25 +70,33 @@ def save_log(log: Log, path: str | Path) -> Path:
     """The log as one .npz, written next to `path` and then moved there, so a crash leaves no half file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.partial.npz")
-    np.savez_compressed(tmp, **log.arrays())
-    os.replace(tmp, path)
+    try:
+        np.savez_compressed(tmp, **log.arrays())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
 class ControlLoop:
     def __init__(self, policy, bridge: ArmBridge, rig, tracker_factory: Callable, *,
                  translate: Callable | None = None, objects: Callable | None = None, period_s: float = 0.1,
+                 max_tracking_error: tuple[float, float] | None = None,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
         """policy: NumpyPolicy-like (obs dict → action); tracker_factory(tcp_task) → the episode's
         GoalTracker; translate: real-to-sim images (B, H, W) → (B, H', W') or None (sim images);
         objects(tcp_task, tracker) → (n_obj, 4) object poses, default tracker.estimate; period_s: the
-        control period (0: no waiting, as against the simulator)."""
+        control period, the env's ctrl_dt on the robot (0: no waiting, as against the simulator);
+        max_tracking_error: (mm, degrees) a measured TCP may be from its target before the run stops."""
+        if not (math.isfinite(period_s) and period_s >= 0):
+            raise ValueError(f"the control period must be a finite number of seconds ≥ 0, got {period_s}")
         self.policy, self.bridge, self.rig = policy, bridge, rig
         self.env = bridge.env
         self.tracker_factory, self.translate = tracker_factory, translate
         self.tracked = objects is not None
         self.objects = objects or (lambda tcp, tracker: tracker.estimate(tcp))
-        self.period_s, self.clock, self.sleep = float(period_s), clock, sleep
+        self.period_s, self.max_tracking_error = float(period_s), max_tracking_error
+        self.clock, self.sleep = clock, sleep
         self.image_size = int(self.env.config.image_size)
 
     def tcp_task(self, dobot_poses) -> np.ndarray:
@@ -101,49 +111,70 @@ class ControlLoop:
             images = np.asarray(self.translate(images), np.float32)
         return np.clip(resize(images, self.image_size), 0.0, 1.0)
 
+    def _decide(self, raw, tcp, tracker, target):
+        tactile = self.prepare(raw)
+        proprio = np.concatenate([np.asarray(arm_features(tcp)), tracker.observation(target)])
+        action = np.asarray(self.policy({"proprio": proprio, "tactile": tactile}), np.float32)
+        target = self.bridge.integrate(target, action)
+        return tactile, proprio, action, target, self.bridge.dobot_poses(target)
+
+    def _strayed(self, tcp, target) -> str | None:
+        if self.max_tracking_error is None:
+            return None
+        mm = 1e3 * np.linalg.norm(tcp[:, :3] - np.asarray(self.env.task_frame(target))[:, :3], axis=-1)
+        deg = np.rad2deg(np.abs((tcp[:, 3] - np.asarray(target)[:, 3] + np.pi) % (2 * np.pi) - np.pi))
+        limit_mm, limit_deg = self.max_tracking_error
+        for arm in range(2):
+            if mm[arm] > limit_mm or deg[arm] > limit_deg:
+                return f"arm{arm + 1} is {mm[arm]:.1f} mm and {deg[arm]:.1f}° from its target"
+        return None
+
     def run(self, max_steps: int) -> Log:
         log = Log(self.env.task)
-        poses = np.asarray(self.rig.poses())
-        target = self.bridge.start(poses)
-        tcp = self.tcp_task(poses)
-        tracker = self.tracker_factory(tcp)
-        tick = self.clock()
         try:
+            poses = np.asarray(self.rig.poses())
+            target = self.bridge.start(poses)
+            tcp = self.tcp_task(poses)
+            tracker = self.tracker_factory(tcp)
+            self._decide(self.rig.images(), tcp, tracker, target)  # compiles everything once, acting on nothing
+            tick = self.clock()
             for _ in range(max_steps):
                 raw = self.rig.images()
                 t0 = self.clock()
-                tactile = self.prepare(raw)
-                proprio = np.concatenate([np.asarray(arm_features(tcp)), tracker.observation(target)])
-                action = np.asarray(self.policy({"proprio": proprio, "tactile": tactile}), np.float32)
-                target = self.bridge.integrate(target, action)
-                dobot = self.bridge.dobot_poses(target)
+                tactile, proprio, action, target, dobot = self._decide(raw, tcp, tracker, target)
                 log.compute_s.append(self.clock() - t0)
                 self.rig.act(action, dobot)
                 if self.period_s > 0:
                     tick += self.period_s
                     wait = tick - self.clock()
-                    if wait < 0:  # late: count it, and keep the period from here rather than catch up
+                    if wait < 0:  # late: give the arms a whole period after this act anyway
                         log.overruns += 1
-                        tick -= wait
+                        self.sleep(self.period_s)
+                        tick = self.clock()
                     else:
                         self.sleep(wait)
                 tcp = self.tcp_task(np.asarray(self.rig.poses()))
                 objects = np.asarray(self.objects(tcp, tracker))
                 tracker.update(tcp, objects)
                 for name, value in (("tactile", tactile), ("proprio", proprio), ("action", action),
-                                    ("target", np.asarray(target)), ("measured", tcp), ("objects", objects)):
+                                    ("target_world", np.asarray(target)), ("measured_task", tcp), ("objects", objects)):
                     getattr(log, name).append(value)
                 log.success = tracker.success
+                how = "" if self.tracked else " (estimated)"
+                strayed = self._strayed(tcp, target)
+                if strayed:
+                    log.stopped_by = strayed
+                    break
+                if tracker.failed:
+                    log.stopped_by = "failure" + how
+                    break
                 if tracker.success and (self.tracked or tracker.estimate_ends_run):
-                    log.stopped_by = "success"
+                    log.stopped_by = "success" + how
                     break
             else:
                 log.stopped_by = "max_steps"
-        except BaseException as e:  # noqa: BLE001 - the log so far is the caller's, whatever stopped the arms
-            log.stopped_by = f"{type(e).__name__}: {e}"
-            raise
-        finally:
-            self.last_log = log
+        except BaseException as e:  # noqa: BLE001 - Ctrl-C included: the log so far is the caller's
+            log.stopped_by, log.error = f"{type(e).__name__}: {e}", e
         return log
 
 

@@ -8,41 +8,50 @@ be checked end to end, with the true object poses beside the tracker's estimate,
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from bitouch_mjx.deploy import camera as camera_lib
 from bitouch_mjx.deploy.arms import ArmBridge
+
+# Dobot's robot modes (its TCP/IP protocol's RobotMode table) in which the arm follows ServoP.
+MODES_OK = {5: "enabled", 7: "running"}
 
 
 def dobot_limits(bridge: ArmBridge, margin_mm: float = 1.0) -> list[np.ndarray]:
-    """Each arm's workspace box as the MG400 client's limits_mm: the task's TCP box in the arm's own frame
-    (the box's corners through the same conversion as the targets), widened by margin_mm."""
-    c = bridge.controller
-    low, high = np.asarray(c.low), np.asarray(c.high)
-    corners = np.array([[[(low, high)[(k >> j) & 1][arm, j] for j in range(3)] for k in range(8)] for arm in range(2)])
-    limits = []
-    for arm in range(2):
-        world = np.concatenate([corners[arm], np.full((8, 1), (low[arm, 3] + high[arm, 3]) / 2)], -1)
-        both = np.repeat(world[:, None], 2, 1)  # dobot_poses takes both arms; this arm's column is kept
-        dobot = np.stack([bridge.dobot_poses(p)[arm] for p in both])
-        limits.append(np.stack([dobot[:, :3].min(0) - margin_mm, dobot[:, :3].max(0) + margin_mm], -1))
-    return limits
+    """Each arm's workspace box as the MG400 client's limits_mm ((3, 2): x, y, z ranges in mm): the task's
+    TCP box in the arm's own frame, through the same conversion as the targets, widened by margin_mm. The
+    TCP lies on the flange's axis, so the box does not depend on the yaw."""
+    low, high = np.asarray(bridge.controller.low), np.asarray(bridge.controller.high)
+    bits = (np.arange(8)[:, None] >> np.arange(3)) & 1  # the box's 8 corners
+    corners = np.where(bits[:, None, :], high[None, :, :3], low[None, :, :3])  # (8, 2, 3)
+    yaw = np.broadcast_to((low[:, 3] + high[:, 3]) / 2, (8, 2))[..., None]
+    dobot = bridge.dobot_poses(np.concatenate([corners, yaw], -1))  # (8, 2, 4)
+    return [np.stack([dobot[:, arm, :3].min(0) - margin_mm, dobot[:, arm, :3].max(0) + margin_mm], -1)
+            for arm in range(2)]
 
 
 class RealRig:
     """Two MG400 clients (deploy.mg400.MG400, each made with limits_mm) and two tactile cameras
-    (deploy.camera.TactileCamera), arm1's first. Poses come from the 8 ms feedback stream."""
+    (deploy.camera.TactileCamera, whose read() is already preprocessed), arm1's first. Poses come from the
+    8 ms feedback stream, which must show each arm enabled."""
 
-    def __init__(self, arms, cameras, camera_config: camera_lib.CameraConfig = camera_lib.CameraConfig()):
+    def __init__(self, arms, cameras):
         if len(arms) != 2 or len(cameras) != 2:
             raise ValueError("a rig has two arms and two cameras")
-        self.arms, self.cameras, self.camera_config = list(arms), list(cameras), camera_config
+        self.arms, self.cameras = list(arms), list(cameras)
 
     def poses(self) -> np.ndarray:
-        return np.stack([np.asarray(arm.feedback().pose[:4], float) for arm in self.arms])
+        poses = []
+        for i, arm in enumerate(self.arms):
+            feedback = arm.feedback()
+            if feedback.robot_mode not in MODES_OK:
+                raise RuntimeError(f"arm{i + 1} reports robot mode {feedback.robot_mode}, not "
+                                   + " or ".join(f"{k} ({v})" for k, v in MODES_OK.items()))
+            poses.append(np.asarray(feedback.pose[:4], float))
+        return np.stack(poses)
 
     def images(self) -> np.ndarray:
-        return np.stack([camera_lib.preprocess(cam.read(), self.camera_config) for cam in self.cameras])
+        return np.stack([cam.read() for cam in self.cameras])
 
     def act(self, action, dobot_targets) -> None:
         for arm, target in zip(self.arms, np.asarray(dobot_targets)):
@@ -54,27 +63,24 @@ class SimRig:
     (or eval_reset) for `seed`. objects() gives the true object poses (task frame); end_step and
     end_metrics where the env's own episode ended (it steps on past that, as the robot would)."""
 
-    def __init__(self, env, seed: int = 0, episode_index: int | None = None):
-        self.env, self.bridge = env, ArmBridge(env)
-        key = jax.random.PRNGKey(seed)
+    def __init__(self, bridge: ArmBridge, seed: int = 0, episode_index: int | None = None):
+        self.env, self.bridge = bridge.env, bridge
+        env = self.env
         reset = (jax.jit(env.reset) if episode_index is None
                  else jax.jit(lambda k: env.eval_reset(k, episode_index)))
-        self.state = reset(key)
+        self.state = reset(jax.random.PRNGKey(seed))
         self._step = jax.jit(env.step)
         self.reset_info = jax.device_get(self.state.info)
-        self.steps, self.end_step, self.end_metrics = 0, None, None  # where the env itself ended the episode
-
-    def _tcp_world(self):
-        return self.env.world_frame(self.env.measured_tcp(self.state.pipeline_state))
+        self.steps, self.end_step, self.end_metrics = 0, None, None
 
     def poses(self) -> np.ndarray:
-        return self.bridge.dobot_poses(self._tcp_world())
+        return self.bridge.dobot_poses(self.env.world_frame(self.env.measured_tcp(self.state.pipeline_state)))
 
     def images(self) -> np.ndarray:
         return np.asarray(self.state.obs["tactile"])
 
     def act(self, action, dobot_targets) -> None:
-        self.state = self._step(self.state, jax.numpy.asarray(action, jax.numpy.float32))
+        self.state = self._step(self.state, jnp.asarray(action, jnp.float32))
         self.steps += 1
         if self.end_step is None and float(self.state.done) > 0:  # success or the task's failure
             self.end_step, self.end_metrics = self.steps, self.metrics
