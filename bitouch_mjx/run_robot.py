@@ -126,6 +126,7 @@ def build_loop(args, policy, env, opened: list):
     """The loop and its rig; hardware opened is appended to `opened` (closed by the caller)."""
     from bitouch_mjx.deploy import goals, loop, rigs
     from bitouch_mjx.deploy.arms import ArmBridge
+    from bitouch_mjx.deploy.camera import CameraConfig, TactileCamera
 
     bridge = ArmBridge(env)
     if args.sim:
@@ -149,8 +150,10 @@ def build_loop(args, policy, env, opened: list):
             params, gan_config = gan_lib.load(args.gan)
         except Exception as e:  # noqa: BLE001 - a missing, partial or foreign folder: one line
             raise cli.UsageError(f"cannot read the GAN at {args.gan}: {e}") from None
+        size = CameraConfig().size
+        if gan_config.image_size != size:
+            raise cli.UsageError(f"the GAN at {args.gan} takes {gan_config.image_size}² images; the cameras give {size}²")
         translate = lambda images: gan_lib.translate(params, gan_config, images)  # noqa: E731
-    from bitouch_mjx.deploy.camera import TactileCamera
     from bitouch_mjx.deploy.mg400 import MG400
 
     for host, box in zip((args.arm1, args.arm2), rigs.dobot_limits(bridge)):
@@ -186,10 +189,10 @@ def main(argv: list[str] | None = None) -> int:
         control, rig = build_loop(args, policy, env, opened)
     except cli.UsageError as e:
         return cli.fail(PROG, str(e))
-    except (OSError, RuntimeError, ValueError) as e:  # an arm or a camera that does not answer
+    except (OSError, RuntimeError, ValueError, KeyboardInterrupt) as e:  # an arm or a camera that does not answer
         for thing in opened:
             thing.close()
-        return cli.fail(PROG, str(e))
+        return 130 if isinstance(e, KeyboardInterrupt) else cli.fail(PROG, str(e))
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
         log = control.run(args.steps or int(env.config.episode_length))

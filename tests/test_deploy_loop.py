@@ -438,3 +438,17 @@ def test_run_robot_rejects_an_unreadable_policy(tmp_path, capsys):
     assert run_robot.main(["--policy", str(empty), "--sim"]) == 2
     err = capsys.readouterr().err.strip()
     assert "cannot read policy" in err and len(err.splitlines()) == 1, err
+
+
+def test_run_robot_refuses_a_gan_for_other_images_before_the_arms_connect(reorient_npz, tmp_path, capsys):
+    import jax
+
+    from bitouch_mjx.deploy import gan
+
+    small = gan.GanConfig(image_size=32, downsamplings=3, base_channels=4)
+    gan.save(tmp_path / "gan", gan.init(small, jax.random.PRNGKey(0)).generator_params, small)
+    argv = ["--policy", str(reorient_npz), "--gan", str(tmp_path / "gan"), "--goal-angle-deg", "40",
+            "--arm1", "192.0.2.1"]
+    assert run_robot.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "takes 32² images; the cameras give 128²" in err and len(err.splitlines()) == 1, err
