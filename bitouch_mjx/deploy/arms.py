@@ -53,8 +53,8 @@ class ArmBridge:
     def __init__(self, env):
         self.env = env
         self.controller = env.controller
-        # Compiled once (a fraction of a second each): eagerly the three cost 15 ms of a 100 ms control
-        # step on the 2-core CPU, compiled 0.2 ms (benchmarks/deploy_step.py).
+        # Compiled once (a fraction of a second each): eagerly the three cost 14 ms of a 100 ms control
+        # step on the 2-core CPU, compiled 0.3 ms (benchmarks/deploy_step.py).
         self._tcp_world = jax.jit(self._tcp_world_fn)
         self._flange = jax.jit(lambda tcp: mg400.tcp_to_flange(self.controller.to_mount(tcp)))
         self._integrate = jax.jit(self.controller.integrate)
