@@ -63,7 +63,7 @@ def main():
         total[1] += j
         print(f"{name:12s} eager {e:7.2f} ms   compiled {j:6.3f} ms")
     print(f"{'arms, all':12s} eager {total[0]:7.2f} ms   compiled {total[1]:6.3f} ms")
-    tcp = np.asarray(env.task_frame(bridge.tcp_world(poses)))
+    tcp = bridge.tcp_task(poses)
     goal = {"bi_reorient": dict(goal_angle=1.0), "bi_push": dict(path=("linear", 0.1))}.get(policy.task, {})
     tracker = goals.start(env, tcp, **goal)
     print(f"goal observation    {per_call_ms(lambda: tracker.observation(target)):6.3f} ms")

@@ -6,8 +6,10 @@
     camera        the TacTip camera's frames prepared as the original's pipeline (crop, resize, threshold)
     gan           pix2pix real-to-sim translation (U-Net generator, PatchGAN, LSGAN + 100 L1), Flax + optax
     arms          Dobot poses ↔ the env's world TCP poses, and actions → the next Dobot targets, as in training
+    goals         each task's goal part of `proprio` on the robot, advanced as the env advances it
+    loop          the 10 Hz control loop (images, measured TCPs and goal → policy → the next TCP targets)
+    rigs          what the loop drives: the two MG400s with their cameras, or the task's env
 
-Trained by python -m bitouch_mjx.train_gan on paired real/sim images, which only the robot can collect.
-Still to come: the loop itself (camera → GAN → policy → arms at 10 Hz), which also needs each task's goal
-observation on the robot.
+The GAN is trained by python -m bitouch_mjx.train_gan on paired real/sim images, which only the robot can
+collect; python -m bitouch_mjx.run_robot runs a policy in the loop, on the arms or against the simulator.
 """

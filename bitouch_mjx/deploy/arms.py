@@ -94,5 +94,9 @@ class ArmBridge:
         """The next TCP targets for actions in [-1, 1], clamped to the workspace and reach as in training."""
         return self._integrate(jnp.asarray(target_world, jnp.float32), jnp.asarray(action, jnp.float32))
 
+    def tcp_task(self, dobot_poses) -> np.ndarray:
+        """Measured Dobot flange poses → the TCP poses in the task frame, as the env measures its TCPs."""
+        return np.asarray(self.env.task_frame(self.tcp_world(dobot_poses)))
+
     def proprio_arms(self, dobot_poses) -> jnp.ndarray:
-        return arm_features(self.env.task_frame(self.tcp_world(dobot_poses)))
+        return arm_features(self.tcp_task(dobot_poses))

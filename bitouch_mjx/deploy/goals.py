@@ -29,6 +29,8 @@ import numpy as np
 from bitouch_mjx.envs import bi_gather, bi_push
 
 
+# numpy twins of envs.geometry's wrap_angle, unit and mean_angle: the trackers run on the host in float64
+# every control step, where the JAX versions would add dispatch and float32 rounding.
 def _wrap(a):
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from bitouch_mjx.deploy import goals as goals_lib
 from bitouch_mjx.deploy.arms import ArmBridge, arm_features
+from bitouch_mjx.envs.geometry import wrap_angle
 
 
 def resize(images: np.ndarray, size: int) -> np.ndarray:
@@ -99,9 +100,6 @@ class ControlLoop:
         self.clock, self.sleep = clock, sleep
         self.image_size = int(self.env.config.image_size)
 
-    def tcp_task(self, dobot_poses) -> np.ndarray:
-        return np.asarray(self.env.task_frame(self.bridge.tcp_world(dobot_poses)))
-
     def prepare(self, images) -> np.ndarray:
         """The rig's (2, H, W) images as the policy takes them: translated, at its size, in [0, 1]."""
         images = np.asarray(images, np.float32)
@@ -122,7 +120,7 @@ class ControlLoop:
         if self.max_tracking_error is None:
             return None
         mm = 1e3 * np.linalg.norm(tcp[:, :3] - np.asarray(self.env.task_frame(target))[:, :3], axis=-1)
-        deg = np.rad2deg(np.abs((tcp[:, 3] - np.asarray(target)[:, 3] + np.pi) % (2 * np.pi) - np.pi))
+        deg = np.rad2deg(np.abs(np.asarray(wrap_angle(tcp[:, 3] - np.asarray(target)[:, 3]))))
         limit_mm, limit_deg = self.max_tracking_error
         for arm in range(2):
             if mm[arm] > limit_mm or deg[arm] > limit_deg:
@@ -134,7 +132,7 @@ class ControlLoop:
         try:
             poses = np.asarray(self.rig.poses())
             target = self.bridge.start(poses)
-            tcp = self.tcp_task(poses)
+            tcp = self.bridge.tcp_task(poses)
             tracker = self.tracker_factory(tcp)
             self._decide(self.rig.images(), tcp, tracker, target)  # compiles everything once, acting on nothing
             tick = self.clock()
@@ -153,7 +151,7 @@ class ControlLoop:
                         tick = self.clock()
                     else:
                         self.sleep(wait)
-                tcp = self.tcp_task(np.asarray(self.rig.poses()))
+                tcp = self.bridge.tcp_task(self.rig.poses())
                 objects = np.asarray(self.objects(tcp, tracker))
                 tracker.update(tcp, objects)
                 for name, value in (("tactile", tactile), ("proprio", proprio), ("action", action),
