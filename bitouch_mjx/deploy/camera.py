@@ -39,29 +39,40 @@ def preprocess(frame: np.ndarray, config: CameraConfig = CameraConfig()) -> np.n
     return binary.astype(np.float32) / 255.0
 
 
+def open_capture(source: int | str, frame_size: tuple[int, int]):
+    """An OpenCV capture asked for frame_size (width, height) frames, holding only the newest."""
+    capture = cv2.VideoCapture(source)
+    if not capture.isOpened():
+        raise RuntimeError(f"cannot open camera {source!r}")
+    capture.set(cv2.CAP_PROP_FRAME_WIDTH, frame_size[0])
+    capture.set(cv2.CAP_PROP_FRAME_HEIGHT, frame_size[1])
+    capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued a while ago
+    return capture
+
+
+def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:
+    """A frame captured after this call began: the one the driver holds (BUFFERSIZE 1, where the backend
+    honours it) is grabbed and dropped first, so at 10 Hz the image is not 100 ms old. RuntimeError for no
+    frame or one of another size (the crop, or the intrinsics, are in frame_size pixels)."""
+    capture.grab()
+    ok, frame = capture.read()
+    if not ok:
+        raise RuntimeError("the camera gave no frame")
+    if frame.shape[:2] != tuple(frame_size[::-1]):
+        raise RuntimeError(f"the camera gives {frame.shape[1]}×{frame.shape[0]} frames, not "
+                           f"{frame_size[0]}×{frame_size[1]}")
+    return frame
+
+
 class TactileCamera:
     """One sensor's USB camera through OpenCV; `read` returns the preprocessed newest frame."""
 
     def __init__(self, source: int | str = 0, config: CameraConfig = CameraConfig()):
         self.config = config
-        self.capture = cv2.VideoCapture(source)
-        if not self.capture.isOpened():
-            raise RuntimeError(f"cannot open camera {source!r}")
-        self.capture.set(cv2.CAP_PROP_FRAME_WIDTH, FRAME_SIZE[0])
-        self.capture.set(cv2.CAP_PROP_FRAME_HEIGHT, FRAME_SIZE[1])
-        self.capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued a while ago
+        self.capture = open_capture(source, FRAME_SIZE)
 
     def read(self) -> np.ndarray:
-        """A frame captured after this call began: the one the driver holds (BUFFERSIZE 1, where the backend
-        honours it) is grabbed and dropped first, so at 10 Hz the image is not 100 ms old."""
-        self.capture.grab()
-        ok, frame = self.capture.read()
-        if not ok:
-            raise RuntimeError("the camera gave no frame")
-        if frame.shape[:2] != FRAME_SIZE[::-1]:  # the crop is in 640 × 480 pixels
-            raise RuntimeError(f"the camera gives {frame.shape[1]}×{frame.shape[0]} frames, not "
-                               f"{FRAME_SIZE[0]}×{FRAME_SIZE[1]}: the crop would see the wrong region")
-        return preprocess(frame, self.config)
+        return preprocess(fresh_frame(self.capture, FRAME_SIZE), self.config)
 
     def close(self):
         self.capture.release()

@@ -1,0 +1,213 @@
+"""The overhead ArUco tracker against frames rendered from a known camera: a pinhole camera 0.85 m above the
+table, tilted 8°, sees printed markers (white paper around each) lying on the table and on the objects.
+Each marker image is warped onto the pixels its corners project to, so the poses it should give are known."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from bitouch_mjx.deploy import aruco, camera
+
+SIZE = (1280, 720)
+K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
+TABLE = {10: (-0.25, -0.15, 0.0), 11: (0.25, -0.15, 0.0), 12: (0.25, 0.15, 90.0), 13: (-0.25, 0.15, 0.0)}
+
+
+def camera_pose(tilt_deg=8.0, position=(0.02, -0.05, 0.85)) -> np.ndarray:
+    """task ← camera: looking down (camera x along task x, y along task −y), tilted about task x."""
+    t = np.eye(4)
+    down = np.diag([1.0, -1.0, -1.0])
+    a = np.deg2rad(tilt_deg)
+    tilt = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    t[:3, :3], t[:3, 3] = tilt @ down, position
+    return t
+
+
+def marker_pose(x, y, z, yaw_deg) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3], t[:3, 3] = aruco._rot_z(np.deg2rad(yaw_deg)), (x, y, z)
+    return t
+
+
+def config(**kw) -> aruco.TrackerConfig:
+    base = dict(camera_matrix=K.tolist(), dist_coeffs=[0.0] * 5, table_markers=TABLE, table_marker_size_m=0.04,
+                objects=(aruco.ObjectMarker(0, 0.03, offset_m=(0.0, 0.0, -0.025), yaw_offset_deg=90.0),),
+                frame_size=SIZE, calibration_frames=2)
+    return aruco.TrackerConfig(**{**base, **kw})
+
+
+def render(markers, task_from_camera=None, supersample=4) -> np.ndarray:
+    """A gray table seen by the camera, with each (id, size_m, task ← marker) printed on white paper.
+    Drawn at 4× and shrunk by area, as a lens and sensor average, so that edges are not aliased."""
+    task_from_camera = camera_pose() if task_from_camera is None else task_from_camera
+    camera_from_task = np.linalg.inv(task_from_camera)
+    rvec, tvec = cv2.Rodrigues(camera_from_task[:3, :3])[0], camera_from_task[:3, 3]
+    n = supersample
+    k = K * [[n], [n], [1]]
+    k[:2, 2] += (n - 1) / 2  # pixel centres: u = (u_n + 0.5) / n − 0.5
+    big = (SIZE[0] * n, SIZE[1] * n)
+    frame = np.full(big[::-1], 110.0)
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    px = 240
+    source = np.array([[-0.5, -0.5], [px - 0.5, -0.5], [px - 0.5, px - 0.5], [-0.5, px - 0.5]], np.float32)
+    for marker_id, size, pose in markers:
+        def project(square):
+            points = (pose @ np.c_[square, np.ones(4)].T).T[:, :3]
+            return cv2.projectPoints(points, rvec, tvec, k, None)[0].reshape(4, 2)
+
+        paper = project(aruco._square(size * 1.6))
+        cv2.fillConvexPoly(frame, np.round(paper * 16).astype(np.int32), 255.0, cv2.LINE_AA, shift=4)
+        image = cv2.aruco.generateImageMarker(dictionary, marker_id, px, borderBits=1)
+        h = cv2.getPerspectiveTransform(source, project(aruco._square(size)).astype(np.float32))
+        warped = cv2.warpPerspective(image, h, big, flags=cv2.INTER_LINEAR, borderValue=255)
+        mask = cv2.warpPerspective(np.full_like(image, 255), h, big, flags=cv2.INTER_LINEAR) / 255.0
+        frame = frame * (1 - mask) + warped * mask
+    return np.round(cv2.resize(frame, SIZE, interpolation=cv2.INTER_AREA)).astype(np.uint8)
+
+
+def table_scene():
+    return [(i, 0.04, marker_pose(x, y, 0.0, yaw)) for i, (x, y, yaw) in TABLE.items()]
+
+
+class Capture:
+    """cv2.VideoCapture's read/grab/release over a list of frames (the last one repeats)."""
+
+    def __init__(self, frames):
+        self.frames, self.reads, self.released = list(frames), 0, False
+
+    def isOpened(self):
+        return True
+
+    def set(self, *args):
+        return True
+
+    def grab(self):
+        return True
+
+    def read(self):
+        frame = self.frames[min(self.reads, len(self.frames) - 1)]
+        self.reads += 1
+        return True, (None if frame is None else frame.copy())
+
+    def release(self):
+        self.released = True
+
+
+def test_the_camera_is_located_from_the_table_markers():
+    frame = render(table_scene())
+    seen = aruco.Detector("DICT_4X4_50")(frame)
+    assert sorted(seen) == sorted(TABLE)
+    task_from_camera, rms = aruco.locate_camera([seen], config())
+    assert rms < 0.3
+    true = camera_pose()
+    np.testing.assert_allclose(task_from_camera[:3, 3], true[:3, 3], atol=2e-3)  # metres
+    angle = np.rad2deg(np.arccos(np.clip((np.trace(task_from_camera[:3, :3].T @ true[:3, :3]) - 1) / 2, -1, 1)))
+    assert angle < 0.2
+
+
+def test_an_objects_pose_comes_from_its_marker_through_its_offset():
+    # The marker lies on the object's top face 50 mm up, turned 30°: the object's centre is 25 mm below it,
+    # and its yaw 90° more (the marker's x axis across the object's long axis).
+    scene = table_scene() + [(0, 0.03, marker_pose(0.06, -0.03, 0.05, 30.0))]
+    tracker = aruco.ObjectTracker(Capture([render(scene)]), config())
+    pose = tracker()
+    assert pose.shape == (1, 4)
+    np.testing.assert_allclose(pose[0, :2], [0.06, -0.03], atol=1.5e-3)
+    # A small marker's depth is its weak axis: its corners sit ~0.2 px inside the printed square, so a 32 px
+    # marker reads ~6 mm far (below). Heights relative to the start are better (next test).
+    assert abs(pose[0, 2] - 0.025) < 10e-3
+    assert abs(np.rad2deg(pose[0, 3]) - 120.0) < 1.0
+
+
+def test_two_objects_in_the_envs_order_and_yaw_wrapped():
+    markers = (aruco.ObjectMarker(4, 0.03, (0, 0, -0.025)), aruco.ObjectMarker(2, 0.03, (0, 0, -0.025)))
+    scene = table_scene() + [(2, 0.03, marker_pose(-0.08, 0.02, 0.05, 0.0)),
+                             (4, 0.03, marker_pose(0.09, 0.01, 0.05, 200.0))]
+    tracker = aruco.ObjectTracker(Capture([render(scene)]), config(objects=markers))
+    pose = tracker()
+    np.testing.assert_allclose(pose[:, :2], [[0.09, 0.01], [-0.08, 0.02]], atol=1.5e-3)
+    np.testing.assert_allclose(np.rad2deg(pose[:, 3]), [-160.0, 0.0], atol=1.0)
+    np.testing.assert_allclose(pose[:, 2], 0.025, atol=10e-3)
+    # the paper's gathering success: the two markers' centres within 7 cm
+    assert np.linalg.norm(pose[0, :2] - pose[1, :2]) == pytest.approx(0.1703, abs=2e-3)
+
+
+def test_a_lifted_object_reads_its_rise_to_4_mm():
+    # bi_lift's goals are 18 mm apart with a 9 mm tolerance, from the start height the tracker itself reads
+    markers = (aruco.ObjectMarker(0, 0.03, (0.0, 0.0, -0.04)),)
+    heights = []
+    for z in (0.08, 0.17):
+        tracker = aruco.ObjectTracker(Capture([render(table_scene() + [(0, 0.03, marker_pose(0.01, 0.0, z, 90.0))])]),
+                                      config(objects=markers))
+        heights.append(tracker()[0, 2])
+    assert heights[1] - heights[0] == pytest.approx(0.09, abs=4e-3)
+
+
+def test_a_hidden_marker_keeps_its_last_pose_then_stops_the_run():
+    seen = render(table_scene() + [(0, 0.03, marker_pose(0.0, 0.0, 0.05, 0.0))])
+    hidden = render(table_scene())
+    frames = [seen, seen] + [seen] + [hidden] * 3  # two calibration frames, one seen, three hidden
+    tracker = aruco.ObjectTracker(Capture(frames), config(max_missed=2))
+    first = tracker()
+    np.testing.assert_array_equal(tracker(), first)
+    np.testing.assert_array_equal(tracker(), first)
+    with pytest.raises(RuntimeError, match="not seen object marker 0 for 3 frame"):
+        tracker()
+
+
+def test_a_marker_never_seen_stops_at_once():
+    tracker = aruco.ObjectTracker(Capture([render(table_scene())]), config())
+    with pytest.raises(RuntimeError, match="marker 0 for 1 frame.*nor ever"):
+        tracker()
+
+
+def test_calibration_needs_every_table_marker_and_a_consistent_fit():
+    hidden = [(i, s, p) for i, s, p in table_scene() if i != 12]
+    with pytest.raises(RuntimeError, match=r"does not see table marker\(s\) \[12\]"):
+        aruco.ObjectTracker(Capture([render(hidden)]), config())
+    moved = {**TABLE, 11: (0.30, -0.15, 0.0)}  # a marker 50 mm from where the config says
+    with pytest.raises(RuntimeError, match="px RMS"):
+        aruco.ObjectTracker(Capture([render(table_scene())]), config(table_markers=moved))
+
+
+def test_open_checks_the_frame_size_and_releases_the_camera(monkeypatch):
+    made = []
+
+    def capture(source):
+        made.append(Capture([np.zeros((480, 640), np.uint8)]))
+        return made[-1]
+
+    monkeypatch.setattr(camera.cv2, "VideoCapture", capture)
+    with pytest.raises(RuntimeError, match="640×480 frames, not 1280×720"):
+        aruco.ObjectTracker.open(config())
+    assert made[0].released
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(camera_matrix=[[900, 0, 640], [0, 900, 360]]), "camera_matrix must be"),
+    (dict(dist_coeffs=[0.1, 0.2, 0.3]), "dist_coeffs"),
+    (dict(dictionary="DICT_9X9_50"), "unknown ArUco dictionary"),
+    (dict(table_markers={}), "at least one table marker"),
+    (dict(table_markers={0: (0.1, 0.2, 0.0)}), "distinct"),
+    (dict(table_markers={5: (0.1, 0.2)}), "table marker 5 must be"),
+    (dict(table_marker_size_m=0.0), "table_marker_size_m must be a positive"),
+    (dict(objects=()), "each object's marker"),
+])
+def test_bad_configs_are_refused_in_one_line(change, message):
+    with pytest.raises(ValueError, match=message):
+        config(**change)
+
+
+def test_a_config_file_round_trips_and_a_bad_one_is_one_line(tmp_path):
+    path = tmp_path / "tracker.json"
+    path.write_text(json.dumps(dict(
+        camera=2, camera_matrix=K.tolist(), dist_coeffs=[0.0] * 5, frame_size=list(SIZE),
+        table_markers={str(k): list(v) for k, v in TABLE.items()}, table_marker_size_m=0.04,
+        objects=[dict(id=0, size_m=0.03, offset_m=[0, 0, -0.025], yaw_offset_deg=90)])))
+    loaded = aruco.TrackerConfig.load(path)
+    assert loaded.camera == 2 and loaded.table_markers[12] == (0.25, 0.15, 90.0)
+    assert loaded.objects[0].offset_m == (0, 0, -0.025) and loaded.objects[0].yaw_offset_deg == 90
+    path.write_text('{"camera": 0}')
+    with pytest.raises(ValueError, match="cannot read the tracker config .*KeyError"):
+        aruco.TrackerConfig.load(path)
