@@ -44,6 +44,9 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--arm2", default="192.168.2.6", help="arm2's controller address")
     p.add_argument("--camera1", default="0", help="arm1's TacTip camera (OpenCV index or device path)")
     p.add_argument("--camera2", default="1", help="arm2's TacTip camera")
+    p.add_argument("--tracker", type=Path, default=None,
+                   help="an overhead ArUco tracker's config (.json, see deploy.aruco): the goals advance, and the "
+                        "run ends, on the objects it measures instead of the TCPs' estimate")
     return p
 
 
@@ -70,6 +73,8 @@ def check_args(args) -> None:
             raise cli.UsageError("on the robot, give --gan DIR (or --no-gan to run without the translation)")
         if args.seed is not None or args.objects is not None:
             raise cli.UsageError("--seed and --objects are for --sim runs")
+    if args.tracker is not None and args.sim:
+        raise cli.UsageError("--tracker is for the robot; --sim --objects true uses the simulator's own poses")
 
 
 def goal_arguments(args, task: str) -> dict:
@@ -135,10 +140,15 @@ def build_loop(args, policy, env, opened: list):
         objects = (lambda tcp, tracker: rig.objects()) if args.objects == "true" else None
         return loop.ControlLoop(policy, bridge, rig, factory, objects=objects, period_s=0.0), rig
     goal = goal_arguments(args, policy.task)
+    rest = np.asarray(env.rest_tcp_task)
     try:  # the goal checked against the policy's training before any hardware is touched
-        goals.start(env, np.asarray(env.rest_tcp_task), **goal)
+        n_objects = len(goals.start(env, rest, **goal).estimate(rest))
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
+    objects = None
+    if args.tracker is not None:
+        objects = open_tracker(args.tracker, env.task, n_objects)
+        opened.append(objects)
     translate = None
     if args.gan is not None:
         from absl import logging as absl_logging
@@ -156,13 +166,29 @@ def build_loop(args, policy, env, opened: list):
         translate = lambda images: gan_lib.translate(params, gan_config, images)  # noqa: E731
     from bitouch_mjx.deploy.mg400 import MG400
 
+    devices = []
     for host, box in zip((args.arm1, args.arm2), rigs.dobot_limits(bridge)):
-        opened.append(MG400(host, limits_mm=box, max_step_mm=SERVO_STEP_LIMIT[0], max_step_deg=SERVO_STEP_LIMIT[1]))
+        devices.append(MG400(host, limits_mm=box, max_step_mm=SERVO_STEP_LIMIT[0], max_step_deg=SERVO_STEP_LIMIT[1]))
+        opened.append(devices[-1])
     for source in (args.camera1, args.camera2):
-        opened.append(TactileCamera(int(source) if source.isdigit() else source))
-    rig = rigs.RealRig(opened[:2], opened[2:])
-    return loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, **goal), translate=translate,
-                            period_s=float(env.config.ctrl_dt), max_tracking_error=TRACKING_LIMIT), rig
+        devices.append(TactileCamera(int(source) if source.isdigit() else source))
+        opened.append(devices[-1])
+    rig = rigs.RealRig(devices[:2], devices[2:])
+    return loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, objects, **goal), translate=translate,
+                            objects=objects, period_s=float(env.config.ctrl_dt), max_tracking_error=TRACKING_LIMIT), rig
+
+
+def open_tracker(path: Path, task: str, n_objects: int):
+    """The overhead tracker, its camera located; UsageError for a config that cannot be read or is not the task's."""
+    from bitouch_mjx.deploy import aruco
+
+    try:
+        config = aruco.TrackerConfig.load(path)
+    except ValueError as e:
+        raise cli.UsageError(str(e)) from None
+    if len(config.objects) != n_objects:
+        raise cli.UsageError(f"{path} follows {len(config.objects)} object(s); {task} has {n_objects}")
+    return aruco.ObjectTracker.open(config)
 
 
 class Stopped(KeyboardInterrupt):
@@ -206,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"log: {loop.save_log(log, args.log)} ({len(log)} steps)")
         except OSError as e:
             cli.fail(PROG, f"cannot write the log {args.log}: {e}")
-    report(log, rig if args.sim else None)
+    report(log, rig if args.sim else None, tracked=args.tracker is not None)
     if isinstance(log.error, KeyboardInterrupt):
         return 130
     if log.error is not None:
@@ -216,12 +242,15 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def report(log, sim_rig=None) -> None:
+def report(log, sim_rig=None, tracked: bool = False) -> None:
     steps = len(log)
     ms = 1e3 * float(np.median(log.compute_s)) if steps else 0.0
     read = "; the tracker read success" if log.success and not log.stopped_by.startswith("success") else ""
     print(f"{log.task}: {steps} steps, stopped by {log.stopped_by}{read}; {ms:.1f} ms of compute per step (median), "
           f"{log.overruns} steps over the period")
+    if tracked and steps:
+        print("objects at the end, as the overhead tracker measured them (task frame): " + "; ".join(
+            f"({1e3 * x:.1f}, {1e3 * y:.1f}, {1e3 * z:.1f}) mm, {np.rad2deg(yaw):.1f}°" for x, y, z, yaw in log.objects[-1]))
     if sim_rig is None or not steps:
         return
     truth, seen = sim_rig.objects(), np.asarray(log.objects[-1])

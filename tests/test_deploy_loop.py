@@ -452,3 +452,62 @@ def test_run_robot_refuses_a_gan_for_other_images_before_the_arms_connect(reorie
     assert run_robot.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert "takes 32² images; the cameras give 128²" in err and len(err.splitlines()) == 1, err
+
+
+def tracker_file(tmp_path, objects_at, n_objects=1) -> Path:
+    """An overhead tracker's config for test_aruco's rendered camera, its objects' markers 30 mm above their
+    centres; VideoCapture("overhead") then renders them at `objects_at` ((n, 4) task frame)."""
+    import json
+
+    import test_aruco
+
+    path = tmp_path / "tracker.json"
+    path.write_text(json.dumps(dict(
+        camera="overhead", camera_matrix=test_aruco.K.tolist(), dist_coeffs=[0.0] * 5, frame_size=list(test_aruco.SIZE),
+        table_markers={str(k): list(v) for k, v in test_aruco.TABLE.items()}, table_marker_size_m=0.04,
+        calibration_frames=1, objects=[dict(id=i, size_m=0.03, offset_m=[0, 0, -0.03]) for i in range(n_objects)])))
+    scene = test_aruco.table_scene() + [(i, 0.03, test_aruco.marker_pose(x, y, z + 0.03, np.rad2deg(yaw)))
+                                        for i, (x, y, z, yaw) in enumerate(objects_at)]
+    frame = test_aruco.render(scene)
+    return path, lambda source: test_aruco.Capture([frame]) if source == "overhead" else FakeCapture(source)
+
+
+def test_run_robot_advances_the_goal_on_an_overhead_trackers_objects(reorient_npz, fake_hardware, tmp_path,
+                                                                      monkeypatch, capsys):
+    # The object held where the TCPs say, but turned 4.5°: within 2.3° of the first of ten subgoals (4° of
+    # 40°), so the goal advances on the marker after the first step; the TCPs' estimate (0°) would not.
+    env = envs.make("bi_reorient", image_size=64)
+    held = goals.start(env, np.asarray(env.rest_tcp_task), goal_angle=np.deg2rad(40)).estimate(env.rest_tcp_task)
+    seen = held.copy()
+    seen[0, 3] = np.deg2rad(4.5)
+    path, capture = tracker_file(tmp_path, seen)
+    monkeypatch.setattr(camera.cv2, "VideoCapture", capture)
+    log_path = tmp_path / "real.npz"
+    argv = ["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40", "--steps", "2", "--tracker", str(path),
+            "--log", str(log_path)]
+    assert run_robot.main(argv) == 0, capsys.readouterr().err
+    assert "as the overhead tracker measured them (task frame): (" in capsys.readouterr().out
+    with np.load(log_path) as data:
+        objects = data["objects"]
+        assert objects.shape == (2, 1, 4) and str(data["stopped_by"]) == "max_steps"
+        np.testing.assert_allclose(objects[:, 0, :2], np.broadcast_to(seen[0, :2], (2, 2)), atol=1.5e-3)
+        np.testing.assert_allclose(np.rad2deg(objects[:, 0, 3]), 4.5, atol=1.0)
+        # proprio ends with the goal: cos, sin of the subgoal angle, the goal angle
+        np.testing.assert_allclose(data["proprio"][:, -3:], [[np.cos(np.deg2rad(a)), np.sin(np.deg2rad(a)),
+                                                              np.deg2rad(40)] for a in (4, 8)], atol=1e-5)
+    assert all(arm.closed for arm in fake_hardware)
+
+
+@pytest.mark.parametrize("argv, n_objects, message", [
+    (["--sim"], 1, "--tracker is for the robot"),
+    ([], 2, "follows 2 object(s); bi_reorient has 1"),
+])
+def test_run_robot_refuses_a_tracker_that_is_not_the_tasks(argv, n_objects, message, reorient_npz, fake_hardware,
+                                                           tmp_path, monkeypatch, capsys):
+    path, capture = tracker_file(tmp_path, np.zeros((n_objects, 4)), n_objects)
+    monkeypatch.setattr(camera.cv2, "VideoCapture", capture)
+    goal = [] if argv else ["--no-gan", "--goal-angle-deg", "40"]
+    assert run_robot.main(["--policy", str(reorient_npz), *argv, *goal, "--tracker", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert fake_hardware == []  # no arm connected

@@ -176,6 +176,7 @@ class ControlLoop:
         return log
 
 
-def tracker_factory(env, **goal) -> Callable:
-    """tcp_task → goals.start(env, tcp_task, **goal): the episode's tracker from the first measurement."""
-    return lambda tcp: goals_lib.start(env, tcp, **goal)
+def tracker_factory(env, objects: Callable | None = None, **goal) -> Callable:
+    """tcp_task → goals.start(env, tcp_task, **goal): the episode's tracker from the first measurement, and
+    from the first object poses where `objects` (as ControlLoop's) measures them."""
+    return lambda tcp: goals_lib.start(env, tcp, None if objects is None else objects(tcp, None), **goal)
