@@ -74,6 +74,31 @@ def main():
     params = gan.init(config, jax.random.PRNGKey(0)).generator_params
     images = jnp.zeros((2, args.gan_size, args.gan_size))
     print(f"GAN, 2 × {args.gan_size}²       {per_call_ms(lambda: gan.translate(params, config, images), n=10):6.2f} ms")
+    print(f"overhead ArUco, 1280×720, 6 markers {per_call_ms(aruco_step(), n=20):6.2f} ms")
+
+
+def aruco_step():
+    """deploy.aruco's per-step work: detect in a 1280 × 720 frame holding six 40-px markers, solve two."""
+    import cv2
+
+    from bitouch_mjx.deploy import aruco
+
+    frame = np.full((720, 1280), 110, np.uint8)
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    for i in range(6):
+        x, y = 150 + 180 * i, 300 + 60 * (i % 2)
+        frame[y - 15:y + 55, x - 15:x + 55] = 255
+        frame[y:y + 40, x:x + 40] = cv2.aruco.generateImageMarker(dictionary, i, 40, borderBits=1)
+    marker = aruco.ObjectMarker(0, 0.03)
+    config = aruco.TrackerConfig(camera_matrix=[[900, 0, 640], [0, 900, 360], [0, 0, 1]], dist_coeffs=[],
+                                 table_markers={10: (0.0, 0.0, 0.0)}, table_marker_size_m=0.04, objects=(marker,))
+    detect = aruco.Detector(config.dictionary)
+
+    def step():
+        seen = detect(frame)
+        return [aruco.object_pose(seen[i], marker, np.eye(4), config) for i in (0, 1)]
+
+    return step
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@ On the robot the arms must be enabled and their TCPs already inside the task's w
 start pose). The run stops at the task's success or failure, after --steps, when an arm strays from its
 target, on Ctrl-C, SIGTERM or any error, and --log then holds every step taken. --sim runs the simulated
 episode `--seed` draws (its own goal) and prints the simulator's truth beside what the loop saw.
+With --tracker (deploy.aruco, an overhead camera on ArUco markers) the goals advance on the measured objects
+instead of the TCPs' estimate.
 """
 from __future__ import annotations
 

@@ -211,3 +211,62 @@ def test_a_config_file_round_trips_and_a_bad_one_is_one_line(tmp_path):
     path.write_text('{"camera": 0}')
     with pytest.raises(ValueError, match="cannot read the tracker config .*KeyError"):
         aruco.TrackerConfig.load(path)
+
+
+def write_config(tmp_path, **change) -> "Path":
+    path = tmp_path / "tracker.json"
+    raw = dict(camera="overhead", camera_matrix=K.tolist(), dist_coeffs=[0.0] * 5, frame_size=list(SIZE),
+               table_markers={str(k): list(v) for k, v in TABLE.items()}, table_marker_size_m=0.04,
+               calibration_frames=1, objects=[dict(id=0, size_m=0.03, offset_m=[0, 0, -0.025])])
+    path.write_text(json.dumps({**raw, **change}))
+    return path
+
+
+def test_the_printed_markers_are_detected_as_their_ids(tmp_path, capsys):
+    from bitouch_mjx import track_objects
+
+    assert track_objects.main(["--tracker", str(write_config(tmp_path)), "--print-markers", str(tmp_path / "m")]) == 0
+    files = sorted((tmp_path / "m").iterdir())
+    assert [f.name for f in files] == ["marker0_30mm.png", "marker10_40mm.png", "marker11_40mm.png",
+                                       "marker12_40mm.png", "marker13_40mm.png"]
+    detect = aruco.Detector("DICT_4X4_50")
+    for f in files:
+        image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        corners = detect(image)
+        assert list(corners) == [int(f.name[6:].split("_")[0])]
+        side = np.linalg.norm(corners[list(corners)[0]][1] - corners[list(corners)[0]][0])
+        assert side == pytest.approx(track_objects.MARKER_PX, abs=2)  # the black square fills its 600 px
+
+
+def test_watching_prints_the_camera_and_each_frames_poses(tmp_path, monkeypatch, capsys):
+    from bitouch_mjx import track_objects
+
+    shown = render(table_scene() + [(0, 0.03, marker_pose(0.05, 0.04, 0.05, 20.0))])
+    frames = [shown, shown, render(table_scene())]
+    monkeypatch.setattr(camera.cv2, "VideoCapture", lambda source: Capture(frames))
+    assert track_objects.main(["--tracker", str(write_config(tmp_path)), "--frames", "2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("camera located from 4 table marker(s):") and "px RMS" in out[0]
+    x, y, z = (float(v) for v in out[0].split("at (")[1].split(")")[0].split(", "))
+    assert np.allclose([x, y, z], 1e3 * camera_pose()[:3, 3], atol=3)
+    assert out[1].startswith("frame 0: object 0 (50.") and "(unseen" not in out[1]
+    assert "(unseen for 1, last pose held)" in out[2]
+
+
+@pytest.mark.parametrize("argv, change, message", [
+    (["--frames", "0"], {}, "--frames must be positive"),
+    (["--fraems", "3"], {}, "unrecognized arguments"),
+    ([], dict(camera_matrix=[[900, 0, 640]]), "camera_matrix must be"),
+    ([], dict(table_markers={"10": [0.0, 0.0, 0.0], "14": [0.1, 0.1, 0.0]}), r"does not see table marker(s) [14]"),
+])
+def test_track_objects_rejects_bad_input_in_one_line(argv, change, message, tmp_path, monkeypatch, capsys):
+    from bitouch_mjx import track_objects
+
+    monkeypatch.setattr(camera.cv2, "VideoCapture", lambda source: Capture([render(table_scene())]))
+    try:
+        code = track_objects.main(["--tracker", str(write_config(tmp_path, **change)), *argv])
+    except SystemExit as e:  # argparse's own errors
+        code = e.code
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err

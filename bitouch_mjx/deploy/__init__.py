@@ -9,7 +9,9 @@
     goals         each task's goal part of `proprio` on the robot, advanced as the env advances it
     loop          the 10 Hz control loop (images, measured TCPs and goal → policy → the next TCP targets)
     rigs          what the loop drives: the two MG400s with their cameras, or the task's env
+    aruco         the objects' poses from ArUco markers seen by a fixed overhead camera (optional)
 
 The GAN is trained by python -m bitouch_mjx.train_gan on paired real/sim images, which only the robot can
-collect; python -m bitouch_mjx.run_robot runs a policy in the loop, on the arms or against the simulator.
+collect; python -m bitouch_mjx.run_robot runs a policy in the loop, on the arms or against the simulator;
+python -m bitouch_mjx.track_objects prints the overhead tracker's markers and checks its camera.
 """
