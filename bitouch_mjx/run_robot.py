@@ -193,6 +193,15 @@ def open_tracker(path: Path, task: str, n_objects: int):
     return aruco.ObjectTracker.open(config)
 
 
+def close_all(opened: list) -> None:
+    """Close every device opened, each even if another's close fails (that is printed)."""
+    for thing in opened:
+        try:
+            thing.close()
+        except Exception as e:  # noqa: BLE001 - the next device must still be closed
+            print(f"{PROG}: warning: closing {type(thing).__name__}: {e}", file=sys.stderr)
+
+
 class Stopped(KeyboardInterrupt):
     """SIGTERM or SIGHUP: stop as Ctrl-C does, so the log is written."""
 
@@ -216,10 +225,10 @@ def main(argv: list[str] | None = None) -> int:
         env = policy_env(policy)
         control, rig = build_loop(args, policy, env, opened)
     except cli.UsageError as e:
+        close_all(opened)
         return cli.fail(PROG, str(e))
     except (OSError, RuntimeError, ValueError, KeyboardInterrupt) as e:  # an arm or a camera that does not answer
-        for thing in opened:
-            thing.close()
+        close_all(opened)
         return 130 if isinstance(e, KeyboardInterrupt) else cli.fail(PROG, str(e))
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
@@ -227,8 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-        for thing in opened:
-            thing.close()
+        close_all(opened)
     if args.log is not None:
         try:
             print(f"log: {loop.save_log(log, args.log)} ({len(log)} steps)")
@@ -252,7 +260,8 @@ def report(log, sim_rig=None, tracked: bool = False) -> None:
           f"{log.overruns} steps over the period")
     if tracked and steps:
         print("objects at the end, as the overhead tracker measured them (task frame): " + "; ".join(
-            f"({1e3 * x:.1f}, {1e3 * y:.1f}, {1e3 * z:.1f}) mm, {np.rad2deg(yaw):.1f}°" for x, y, z, yaw in log.objects[-1]))
+            f"({1e3 * x:.1f}, {1e3 * y:.1f}, {1e3 * z:.1f}) mm, {np.rad2deg(yaw):.1f}°"
+            for x, y, z, yaw in log.objects[-1]))
     if sim_rig is None or not steps:
         return
     truth, seen = sim_rig.objects(), np.asarray(log.objects[-1])

@@ -63,14 +63,15 @@ def main(argv: list[str] | None = None) -> int:
             for path in write_markers(config, args.print_markers):
                 print(path)
             return 0
-        tracker = aruco.ObjectTracker.open(config)
+        tracker = aruco.ObjectTracker.open(config, require_objects=False)  # the table first, objects later
     except cli.UsageError as e:
         return cli.fail(PROG, str(e))
     except (OSError, RuntimeError) as e:  # no camera, a table marker unseen, a poor fit
         return cli.fail(PROG, str(e))
     try:
         position = 1e3 * tracker.task_from_camera[:3, 3]
-        print(f"camera located from {len(config.table_markers)} table marker(s): {tracker.calibration_rms_px:.2f} px RMS; "
+        print(f"camera located from {len(config.table_markers)} table marker(s): "
+              f"{tracker.calibration_rms_px:.2f} px RMS; "
               f"at ({position[0]:.0f}, {position[1]:.0f}, {position[2]:.0f}) mm in the task frame")
         for frame in range(args.frames):
             try:

@@ -108,7 +108,7 @@ def test_the_camera_is_located_from_the_table_markers():
 
 def test_an_objects_pose_comes_from_its_marker_through_its_offset():
     # The marker lies on the object's top face 50 mm up, turned 30°: the object's centre is 25 mm below it,
-    # and its yaw 90° more (the marker's x axis across the object's long axis).
+    # and its yaw 90° more (the marker's x axis along the object's y, e.g. bi_reorient's long axis).
     scene = table_scene() + [(0, 0.03, marker_pose(0.06, -0.03, 0.05, 30.0))]
     tracker = aruco.ObjectTracker(Capture([render(scene)]), config())
     pose = tracker()
@@ -156,10 +156,59 @@ def test_a_hidden_marker_keeps_its_last_pose_then_stops_the_run():
         tracker()
 
 
-def test_a_marker_never_seen_stops_at_once():
-    tracker = aruco.ObjectTracker(Capture([render(table_scene())]), config())
+def test_a_marker_never_seen_stops_before_the_run():
+    with pytest.raises(RuntimeError, match=r"does not see object marker\(s\) \[0\]: place the objects"):
+        aruco.ObjectTracker(Capture([render(table_scene())]), config())
+    tracker = aruco.ObjectTracker(Capture([render(table_scene())]), config(), require_objects=False)
     with pytest.raises(RuntimeError, match="marker 0 for 1 frame.*nor ever"):
         tracker()
+
+
+def test_a_marker_seen_twice_is_not_trusted():
+    one = render(table_scene() + [(0, 0.03, marker_pose(0.0, 0.0, 0.05, 0.0))])
+    two = render(table_scene() + [(0, 0.03, marker_pose(0.0, 0.0, 0.05, 0.0)),
+                                  (0, 0.03, marker_pose(0.1, 0.05, 0.05, 0.0))])
+    with pytest.raises(RuntimeError, match=r"\[0\] \(\[0\] seen twice\)"):
+        aruco.ObjectTracker(Capture([two]), config())
+    tracker = aruco.ObjectTracker(Capture([one, one, one, two]), config(max_missed=0))
+    tracker()
+    with pytest.raises(RuntimeError, match=r"marker 0 \(seen twice\) for 1 frame"):
+        tracker()
+    doubled = table_scene() + [(10, 0.04, marker_pose(0.0, 0.1, 0.0, 0.0))]
+    with pytest.raises(RuntimeError, match=r"table marker\(s\) \[10\] seen twice"):
+        aruco.ObjectTracker(Capture([render(doubled)]), config())
+
+
+def test_a_known_marker_height_gives_the_pose_to_a_fraction_of_a_mm():
+    # Where the marker stays on its plane (an object sliding on the table), its corners' rays meet that plane:
+    # no depth to solve, so the height bias above does not move x and y, here at the view's edge.
+    marker = aruco.ObjectMarker(0, 0.03, offset_m=(0.01, 0.0, -0.025), height_m=0.05)
+    for x, y, yaw in ((0.18, 0.08, 30.0), (-0.2, -0.08, -100.0)):
+        scene = table_scene() + [(0, 0.03, marker_pose(x, y, 0.05, yaw))]
+        pose = aruco.ObjectTracker(Capture([render(scene)]), config(objects=(marker,)))()[0]
+        a = np.deg2rad(yaw)
+        expected = [x + 0.01 * np.cos(a), y + 0.01 * np.sin(a), 0.025]  # the offset turns with the marker
+        np.testing.assert_allclose(pose[:3], expected, atol=5e-4)
+        assert abs(np.rad2deg(pose[3]) - yaw) < 0.6
+
+
+def test_the_upright_pose_is_kept_where_a_small_marker_has_two():
+    # Corners projected exactly, plus 0.1 px of noise: about 1 in 12 of such solves prefers a pose tilted
+    # 10–50°, whose yaw is degrees off; bi_reorient's subgoal tolerance is 2.3°.
+    rng = np.random.default_rng(0)
+    cfg, cam = config(), camera_pose()
+    camera_from_task = np.linalg.inv(cam)
+    rvec, tvec = cv2.Rodrigues(camera_from_task[:3, :3])[0], camera_from_task[:3, 3]
+    marker = aruco.ObjectMarker(0, 0.03)
+    errors = []
+    for _ in range(100):
+        x, y, yaw = rng.uniform(-0.2, 0.2), rng.uniform(-0.12, 0.12), rng.uniform(-180, 180)
+        pose = marker_pose(x, y, 0.05, yaw)
+        points = (pose @ np.c_[aruco._square(0.03), np.ones(4)].T).T[:, :3]
+        pixels = cv2.projectPoints(points, rvec, tvec, K, None)[0].reshape(4, 2) + rng.normal(0, 0.1, (4, 2))
+        got = aruco.object_pose(pixels, marker, cam, cfg)
+        errors.append(abs((np.rad2deg(got[3]) - yaw + 180) % 360 - 180))
+    assert max(errors) < 1.5, max(errors)
 
 
 def test_calibration_needs_every_table_marker_and_a_consistent_fit():
@@ -188,9 +237,13 @@ def test_open_checks_the_frame_size_and_releases_the_camera(monkeypatch):
     (dict(camera_matrix=[[900, 0, 640], [0, 900, 360]]), "camera_matrix must be"),
     (dict(dist_coeffs=[0.1, 0.2, 0.3]), "dist_coeffs"),
     (dict(dictionary="DICT_9X9_50"), "unknown ArUco dictionary"),
-    (dict(table_markers={}), "at least one table marker"),
-    (dict(table_markers={0: (0.1, 0.2, 0.0)}), "distinct"),
-    (dict(table_markers={5: (0.1, 0.2)}), "table marker 5 must be"),
+    (dict(camera_matrix=[[900, 0, 640], [0, 900, 360], [0, 0, 0]]), "camera_matrix must be"),
+    (dict(table_markers={10: TABLE[10], 11: TABLE[11]}), "at least 3 table markers"),
+    (dict(table_markers={**TABLE, 0: (0.1, 0.2, 0.0)}), "distinct"),
+    (dict(table_markers={**TABLE, 5: (0.1, 0.2)}), "table marker 5 must be"),
+    (dict(frame_size=[1280]), "frame_size must be"),
+    (dict(calibration_frames=2.5), "calibration_frames must be a whole number"),
+    (dict(camera=[0]), "camera must be"),
     (dict(table_marker_size_m=0.0), "table_marker_size_m must be a positive"),
     (dict(objects=()), "each object's marker"),
 ])
@@ -206,7 +259,8 @@ def test_a_config_file_round_trips_and_a_bad_one_is_one_line(tmp_path):
         table_markers={str(k): list(v) for k, v in TABLE.items()}, table_marker_size_m=0.04,
         objects=[dict(id=0, size_m=0.03, offset_m=[0, 0, -0.025], yaw_offset_deg=90)])))
     loaded = aruco.TrackerConfig.load(path)
-    assert loaded.camera == 2 and loaded.table_markers[12] == (0.25, 0.15, 90.0)
+    assert loaded.camera == 2 and loaded.table_markers[12] == (0.25, 0.15, 90.0) and loaded.frame_size == SIZE
+    assert config(camera="2").camera == 2 and config(camera="/dev/video2").camera == "/dev/video2"
     assert loaded.objects[0].offset_m == (0, 0, -0.025) and loaded.objects[0].yaw_offset_deg == 90
     path.write_text('{"camera": 0}')
     with pytest.raises(ValueError, match="cannot read the tracker config .*KeyError"):
@@ -257,7 +311,8 @@ def test_watching_prints_the_camera_and_each_frames_poses(tmp_path, monkeypatch,
     (["--frames", "0"], {}, "--frames must be positive"),
     (["--fraems", "3"], {}, "unrecognized arguments"),
     ([], dict(camera_matrix=[[900, 0, 640]]), "camera_matrix must be"),
-    ([], dict(table_markers={"10": [0.0, 0.0, 0.0], "14": [0.1, 0.1, 0.0]}), r"does not see table marker(s) [14]"),
+    ([], dict(table_markers={**{str(k): v for k, v in TABLE.items()}, "14": [0.1, 0.1, 0.0]}),
+     r"does not see table marker(s) [14]"),
 ])
 def test_track_objects_rejects_bad_input_in_one_line(argv, change, message, tmp_path, monkeypatch, capsys):
     from bitouch_mjx import track_objects

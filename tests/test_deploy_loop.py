@@ -500,14 +500,35 @@ def test_run_robot_advances_the_goal_on_an_overhead_trackers_objects(reorient_np
 
 @pytest.mark.parametrize("argv, n_objects, message", [
     (["--sim"], 1, "--tracker is for the robot"),
-    ([], 2, "follows 2 object(s); bi_reorient has 1"),
+    (["--no-gan"], 2, "follows 2 object(s); bi_reorient has 1"),
+    (["--no-gan"], 0, "does not see object marker(s) [0]: place the objects in view first"),
+    (["--gan", "no-such-gan"], 1, "cannot read the GAN at no-such-gan"),
 ])
-def test_run_robot_refuses_a_tracker_that_is_not_the_tasks(argv, n_objects, message, reorient_npz, fake_hardware,
-                                                           tmp_path, monkeypatch, capsys):
-    path, capture = tracker_file(tmp_path, np.zeros((n_objects, 4)), n_objects)
-    monkeypatch.setattr(camera.cv2, "VideoCapture", capture)
-    goal = [] if argv else ["--no-gan", "--goal-angle-deg", "40"]
+def test_run_robot_refuses_a_tracker_that_cannot_track_the_task(argv, n_objects, message, reorient_npz,
+                                                                fake_hardware, tmp_path, monkeypatch, capsys):
+    # each refused before any arm connects, and the overhead camera released
+    path, capture = tracker_file(tmp_path, np.zeros((n_objects, 4)), max(n_objects, 1))
+    captures = []
+    monkeypatch.setattr(camera.cv2, "VideoCapture", lambda source: captures.append(capture(source)) or captures[-1])
+    goal = [] if "--sim" in argv else ["--goal-angle-deg", "40"]
     assert run_robot.main(["--policy", str(reorient_npz), *argv, *goal, "--tracker", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
-    assert fake_hardware == []  # no arm connected
+    assert fake_hardware == [] and all(c.released for c in captures)
+
+
+def test_bi_lifts_goals_count_a_trackers_heights_from_its_first_reading():
+    # A tracker reading 7 mm low throughout (deploy.aruco's absolute height bias) still reaches each 18 mm
+    # goal (tolerance 9 mm) as the object rises: its heights count from z0, the TCPs' height at the start.
+    env = envs.make("bi_lift", image_size=8)
+    tcp = np.asarray(env.rest_tcp_task, np.float64)
+    z0 = tcp[:, 2].mean()
+    low = np.array([[0.0, 0.0, z0 - 0.007, 0.0]])
+    tracker = goals.start(env, tcp, low)
+    assert tracker.info["z0"] == pytest.approx(z0) and tracker.z_offset == pytest.approx(0.007)
+    for rise_mm, index in ((0, 1), (5, 1), (18, 2), (36, 3)):
+        tracker.update(tcp + [0, 0, rise_mm / 1e3, 0], low + [0, 0, rise_mm / 1e3, 0])
+        assert tracker.info["goal_index"] == index, rise_mm
+    untared = goals.start(env, tcp)  # no measurement at the start: heights as given
+    untared.update(tcp, low - [0, 0, 0.003, 0])
+    assert untared.info["goal_index"] == 0 and untared.z_offset == 0.0

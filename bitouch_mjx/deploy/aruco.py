@@ -9,9 +9,10 @@ advance the goals, as the simulator's truth does in training: `ControlLoop(objec
     poses = tracker()                   # (n_obj, 4): each object's centre x, y, z (m) and yaw (rad), task frame
 
 The camera is located once, at open, from markers lying on the table at known task-frame poses (z = 0 is
-the table top); each object's marker then gives the object's pose through its own offset. Marker frames are
-OpenCV's: the origin at the marker's centre, x to the right of the printed image, y to its top, z out of
-its face, so a marker lying face up at yaw θ has its x axis at θ. OpenCV detects, refines and solves.
+the table top); each object's marker then gives the object's pose through its own offset, from where its
+corners' rays meet its plane (a known height_m) or, for a lifted object, from its own PnP solve. Marker
+frames are OpenCV's: the origin at the marker's centre, x to the right of the printed image, y to its top,
+z out of its face, so a marker lying face up at yaw θ has its x axis at θ. OpenCV detects, refines, solves.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import numpy as np
 from bitouch_mjx.deploy import camera as camera_lib
 
 MAX_CALIBRATION_RMS_PX = 2.0  # a worse fit means wrong intrinsics or table-marker poses, not noise
+MIN_TABLE_MARKERS = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,13 +35,19 @@ class ObjectMarker:
     size_m: float  # the black square's side
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the object's centre in the marker's frame
     yaw_offset_deg: float = 0.0  # the object's yaw minus the marker's
+    # The marker's height above the table where it stays there (an object that slides, not one lifted): its
+    # pose is then where its corners' rays meet that plane, ~10× more precise than its own PnP solve.
+    height_m: float | None = None
 
     def __post_init__(self):
         offset = tuple(float(v) for v in self.offset_m)
         if len(offset) != 3 or not np.all(np.isfinite(offset)):
             raise ValueError(f"object marker {self.id}'s offset_m must be (x, y, z) in metres, got {list(offset)}")
         object.__setattr__(self, "offset_m", offset)
-        object.__setattr__(self, "id", int(self.id))
+        if not isinstance(self.id, int) or self.id < 0:
+            raise ValueError(f"a marker id must be a whole number ≥ 0, got {self.id!r}")
+        if self.height_m is not None and not np.isfinite(self.height_m):
+            raise ValueError(f"object marker {self.id}'s height_m must be a finite height in metres or null")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +57,7 @@ class TrackerConfig:
     table_markers: dict  # id → (x, y, yaw_deg) of a marker lying on the table, task frame (m)
     table_marker_size_m: float
     objects: tuple[ObjectMarker, ...]  # in the env's object order
-    camera: int | str = 0
+    camera: int | str = 0  # OpenCV's index (a string of digits too) or a device path
     frame_size: tuple[int, int] = (1280, 720)  # width, height the intrinsics were calibrated at
     dictionary: str = "DICT_4X4_50"
     max_missed: int = 5  # control steps an object's marker may go unseen (its last pose held) before the run stops
@@ -57,14 +65,28 @@ class TrackerConfig:
 
     def __post_init__(self):
         k = np.asarray(self.camera_matrix, float)
-        if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
-            raise ValueError(f"camera_matrix must be a finite 3 × 3 matrix with positive focal lengths, got {k.tolist()}")
+        if (k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0
+                or not np.allclose(k[2], [0, 0, 1])):
+            raise ValueError("camera_matrix must be a finite 3 × 3 matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with "
+                             f"positive focal lengths, got {k.tolist()}")
+        if isinstance(self.camera, str) and self.camera.isdigit():
+            object.__setattr__(self, "camera", int(self.camera))
+        if isinstance(self.camera, bool) or not isinstance(self.camera, (int, str)):
+            raise ValueError(f"camera must be OpenCV's index or a device path, got {self.camera!r}")
+        size = tuple(self.frame_size)
+        if len(size) != 2 or not all(isinstance(v, int) and v > 0 for v in size):
+            raise ValueError(f"frame_size must be [width, height] in pixels, got {list(size)}")
+        object.__setattr__(self, "frame_size", size)
+        for name in ("max_missed", "calibration_frames"):
+            if not isinstance(getattr(self, name), int):
+                raise ValueError(f"{name} must be a whole number, got {getattr(self, name)!r}")
         if np.asarray(self.dist_coeffs, float).size not in (0, 4, 5, 8, 12, 14):
             raise ValueError("dist_coeffs must have 0, 4, 5, 8, 12 or 14 values (OpenCV's models)")
         if not hasattr(cv2.aruco, self.dictionary) or not self.dictionary.startswith("DICT_"):
             raise ValueError(f"unknown ArUco dictionary {self.dictionary!r} (e.g. DICT_4X4_50)")
-        if not self.table_markers:
-            raise ValueError("give at least one table marker: the camera is located from them")
+        if len(self.table_markers) < MIN_TABLE_MARKERS:
+            raise ValueError(f"give at least {MIN_TABLE_MARKERS} table markers, spread over the table: the camera is "
+                             f"located from them (one alone puts objects mm off), got {len(self.table_markers)}")
         for i, pose in self.table_markers.items():
             if len(pose) != 3 or not np.all(np.isfinite(np.asarray(pose, float))):
                 raise ValueError(f"table marker {i} must be (x, y, yaw_deg) on the table, got {list(pose)}")
@@ -118,10 +140,13 @@ class Detector:
                                                  params)
 
     def __call__(self, frame: np.ndarray) -> dict[int, np.ndarray]:
-        """id → (4, 2) corner pixels of every marker in the frame (BGR or gray)."""
+        """id → (4, 2) corner pixels of every marker seen once in the frame (BGR or gray); the ids seen more
+        than once (which copy is the object?) are left out, and kept in `self.duplicates`."""
         gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
         corners, ids, _ = self._detector.detectMarkers(gray)
-        return {} if ids is None else {int(i): c.reshape(4, 2).astype(np.float64) for i, c in zip(ids.ravel(), corners)}
+        ids = [] if ids is None else [int(i) for i in ids.ravel()]
+        self.duplicates = {i for i in ids if ids.count(i) > 1}
+        return {i: c.reshape(4, 2).astype(np.float64) for i, c in zip(ids, corners) if i not in self.duplicates}
 
 
 def locate_camera(seen: list[dict[int, np.ndarray]], config: TrackerConfig) -> tuple[np.ndarray, float]:
@@ -134,8 +159,7 @@ def locate_camera(seen: list[dict[int, np.ndarray]], config: TrackerConfig) -> t
     world = np.concatenate([table[i] for i in sorted(table)])
     pixels = np.concatenate([np.median([s[i] for s in seen if i in s], axis=0) for i in sorted(table)])
     k, dist = np.asarray(config.camera_matrix, float), np.asarray(config.dist_coeffs, float)
-    method = cv2.SOLVEPNP_IPPE if len(table) == 1 else cv2.SOLVEPNP_ITERATIVE  # one marker: planar, 4 points
-    ok, rvec, tvec = cv2.solvePnP(world, pixels, k, dist, flags=method)
+    ok, rvec, tvec = cv2.solvePnP(world, pixels, k, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise RuntimeError("cannot locate the overhead camera from the table markers")
     projected, _ = cv2.projectPoints(world, rvec, tvec, k, dist)
@@ -155,39 +179,68 @@ def _transform(rvec, tvec) -> np.ndarray:
 def object_pose(corners: np.ndarray, marker: ObjectMarker, task_from_camera: np.ndarray,
                 config: TrackerConfig) -> np.ndarray:
     """One object's (x, y, z, yaw) in the task frame from its marker's four corner pixels."""
-    ok, rvec, tvec = cv2.solvePnP(_square(marker.size_m), corners, np.asarray(config.camera_matrix, float),
-                                  np.asarray(config.dist_coeffs, float), flags=cv2.SOLVEPNP_IPPE_SQUARE)
-    if not ok:
-        raise RuntimeError(f"cannot solve object marker {marker.id}'s pose")
-    task_from_marker = task_from_camera @ _transform(rvec, tvec)
-    # The objects stand upright (the env's poses are x, y, z, yaw), so only the marker's yaw is used: a small
-    # marker's tilt is poorly determined (a few degrees), and through a 25 mm offset that would be mm.
-    x_axis = task_from_marker[:3, 0]
+    k, dist = np.asarray(config.camera_matrix, float), np.asarray(config.dist_coeffs, float)
+    if marker.height_m is not None:
+        # Each corner's ray through the lens, met with the marker's plane: no depth to estimate.
+        rays = np.c_[cv2.undistortPoints(corners.reshape(-1, 1, 2), k, dist).reshape(-1, 2), np.ones(4)]
+        rays = rays @ task_from_camera[:3, :3].T
+        origin = task_from_camera[:3, 3]
+        points = origin + rays * ((marker.height_m - origin[2]) / rays[:, 2])[:, None]
+        position = points.mean(0)  # a square's corners average to its centre, in its own plane
+        x_axis = (points[1] - points[0]) + (points[2] - points[3])  # top and bottom edges, left to right
+    else:
+        # Solved alone, a small marker has two poses that fit about as well, one of them tilted by 10–50°
+        # (1 in 12 at 0.1 px of corner noise): keep the more upright, as the objects stand.
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(_square(marker.size_m), corners, k, dist,
+                                                 flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not len(rvecs):
+            raise RuntimeError(f"cannot solve object marker {marker.id}'s pose")
+        poses = [task_from_camera @ _transform(r, t) for r, t in zip(rvecs, tvecs)]
+        task_from_marker = max(poses, key=lambda t: t[2, 2])
+        # Only the yaw of the rotation is used: the tilt left is still a degree or two, and through a 25 mm
+        # offset that would be mm.
+        position, x_axis = task_from_marker[:3, 3], task_from_marker[:3, 0]
     yaw = np.arctan2(x_axis[1], x_axis[0])
-    centre = task_from_marker[:3, 3] + _rot_z(yaw) @ np.asarray(marker.offset_m)
+    centre = position + _rot_z(yaw) @ np.asarray(marker.offset_m)
     yaw += np.deg2rad(marker.yaw_offset_deg)
     return np.array([*centre, np.pi - np.mod(np.pi - yaw, 2 * np.pi)])
 
 
 class ObjectTracker:
     """The objects' poses from an overhead camera: call it once a control step (`objects(tcp, tracker)` as
-    ControlLoop takes it; both arguments are ignored). A marker not seen keeps its last pose for up to
-    max_missed calls; longer, or never seen, is a RuntimeError, which stops the loop with its log."""
+    ControlLoop takes it; both arguments are ignored). Opening it locates the camera and, unless
+    require_objects is False, finds every object's marker, so a run that cannot track stops before it
+    starts. A marker not seen (or seen twice) keeps its last pose for up to max_missed calls; longer, or
+    never seen, is a RuntimeError, which stops the loop with its log."""
 
-    def __init__(self, capture, config: TrackerConfig):
+    def __init__(self, capture, config: TrackerConfig, require_objects: bool = True):
         self.capture, self.config = capture, config
         self.detect = Detector(config.dictionary)
-        frames = [self._frame() for _ in range(config.calibration_frames)]
-        seen = [self.detect(f) for f in frames]
+        seen, doubled = [], set()
+        for _ in range(config.calibration_frames):
+            seen.append(self.detect(self._frame()))
+            doubled |= self.detect.duplicates
+            if doubled & set(config.table_markers):
+                raise RuntimeError(f"table marker(s) {sorted(doubled & set(config.table_markers))} seen twice in one "
+                                   "frame: print each id once")
         self.task_from_camera, self.calibration_rms_px = locate_camera(seen, config)
         self.last = [None] * len(config.objects)
         self.missed = [0] * len(config.objects)
+        for i, marker in enumerate(config.objects):
+            found = [s[marker.id] for s in seen if marker.id in s]
+            if found:
+                self.last[i] = object_pose(found[-1], marker, self.task_from_camera, config)
+        unseen = [m.id for m, last in zip(config.objects, self.last) if last is None]
+        if unseen and require_objects:
+            twice = f" ({sorted(doubled & set(unseen))} seen twice)" if doubled & set(unseen) else ""
+            raise RuntimeError(f"the overhead camera does not see object marker(s) {unseen}{twice}: place the "
+                               "objects in view first")
 
     @classmethod
-    def open(cls, config: TrackerConfig) -> "ObjectTracker":
+    def open(cls, config: TrackerConfig, require_objects: bool = True) -> "ObjectTracker":
         capture = camera_lib.open_capture(config.camera, config.frame_size)
         try:
-            return cls(capture, config)
+            return cls(capture, config, require_objects)
         except BaseException:
             capture.release()
             raise
@@ -204,7 +257,8 @@ class ObjectTracker:
                 continue
             self.missed[i] += 1
             if self.last[i] is None or self.missed[i] > self.config.max_missed:
-                raise RuntimeError(f"the overhead camera has not seen object marker {marker.id} for "
+                twice = " (seen twice)" if marker.id in self.detect.duplicates else ""
+                raise RuntimeError(f"the overhead camera has not seen object marker {marker.id}{twice} for "
                                    f"{self.missed[i]} frame(s)" + ("" if self.last[i] is not None else ", nor ever"))
         return np.stack(self.last)
 

@@ -56,7 +56,7 @@ def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:
     frame or one of another size (the crop, or the intrinsics, are in frame_size pixels)."""
     capture.grab()
     ok, frame = capture.read()
-    if not ok:
+    if not ok or frame is None:
         raise RuntimeError("the camera gave no frame")
     if frame.shape[:2] != tuple(frame_size[::-1]):
         raise RuntimeError(f"the camera gives {frame.shape[1]}×{frame.shape[0]} frames, not "

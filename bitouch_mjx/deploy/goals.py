@@ -137,8 +137,12 @@ class LiftTracker(GoalTracker):
     # The TCPs rise at lift_speed_mps whatever the policy does, so an estimated height is a clock: the
     # estimate reached the top goal at step 343 with no object held at all.
     estimate_ends_run = False
+    z_offset = 0.0  # z0 minus a tracker's first reading: its heights count from the start (deploy.aruco's
+    # absolute height is 5–10 mm low, its rise good to 4 mm, where a goal's tolerance is 9 mm)
 
     def _advance(self, tcp, objects):
+        objects = objects.copy()
+        objects[:, 2] += self.z_offset
         c, info = self.config, self.info
         z_goal = info["z0"] + c.goal_spacing_m * min(info["goal_index"], c.n_goals - 1)
         reached = abs(objects[0, 2] - z_goal) < c.goal_tolerance_m
@@ -180,7 +184,8 @@ def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path:
 
     bi_reorient: goal_angle (rad, signed: + counter-clockwise), required. bi_push: path = ("linear", slope k)
     or ("sinusoidal", amplitude a in m), required; goals start at the path's first. bi_lift: z0, the
-    object's start centre height (m, task frame), default the TCPs' mean height (they squeeze it there).
+    object's start centre height (m, task frame), default the TCPs' mean height (they squeeze it there);
+    measured `objects` then count their heights from their first reading, taken as z0.
     bi_gather: nothing; the first target line runs through the cubes (`objects`, default the estimate)
     or, with gum_line=tcps, through the TCPs, as reset_task draws it. `objects` also gives bi_reorient
     the start position its drift is measured from.
@@ -213,7 +218,10 @@ def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path:
             raise ValueError(f"the {kind} path's parameter {param:g} is outside the trained [{lo:g}, {hi:g}]")
         return PushTracker(env, dict(path_kind=bi_push.PATH_KINDS[kind], path_param=param, goal_index=0))
     if env.task == "bi_lift":
-        return LiftTracker(env, dict(goal_index=0, z0=_finite("z0", tcp[:, 2].mean() if z0 is None else z0)))
+        tracker = LiftTracker(env, dict(goal_index=0, z0=_finite("z0", tcp[:, 2].mean() if z0 is None else z0)))
+        if objects is not None:  # measured at the start, where the object's centre is z0
+            tracker.z_offset = tracker.info["z0"] - float(np.asarray(objects)[0, 2])
+        return tracker
     if env.task == "bi_gather":
         tracker = GatherTracker(env, {})
         objects = tracker.estimate(tcp) if objects is None else np.asarray(objects, np.float64)
