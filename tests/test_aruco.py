@@ -59,10 +59,14 @@ def render(markers, task_from_camera=None, supersample=4) -> np.ndarray:
         paper = project(aruco._square(size * 1.6))
         cv2.fillConvexPoly(frame, np.round(paper * 16).astype(np.int32), 255.0, cv2.LINE_AA, shift=4)
         image = cv2.aruco.generateImageMarker(dictionary, marker_id, px, borderBits=1)
-        h = cv2.getPerspectiveTransform(source, project(aruco._square(size)).astype(np.float32))
-        warped = cv2.warpPerspective(image, h, big, flags=cv2.INTER_LINEAR, borderValue=255)
-        mask = cv2.warpPerspective(np.full_like(image, 255), h, big, flags=cv2.INTER_LINEAR) / 255.0
-        frame = frame * (1 - mask) + warped * mask
+        corners = project(aruco._square(size))
+        x0, y0 = np.maximum(np.floor(corners.min(0)).astype(int) - 2, 0)  # warp only the marker's box
+        x1, y1 = np.minimum(np.ceil(corners.max(0)).astype(int) + 3, big)
+        h = cv2.getPerspectiveTransform(source, (corners - [x0, y0]).astype(np.float32))
+        box = (x1 - x0, y1 - y0)
+        warped = cv2.warpPerspective(image, h, box, flags=cv2.INTER_LINEAR, borderValue=255)
+        mask = cv2.warpPerspective(np.full_like(image, 255), h, box, flags=cv2.INTER_LINEAR) / 255.0
+        frame[y0:y1, x0:x1] = frame[y0:y1, x0:x1] * (1 - mask) + warped * mask
     return np.round(cv2.resize(frame, SIZE, interpolation=cv2.INTER_AREA)).astype(np.uint8)
 
 
