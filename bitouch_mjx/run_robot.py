@@ -242,7 +242,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"log: {loop.save_log(log, args.log)} ({len(log)} steps)")
         except OSError as e:
             cli.fail(PROG, f"cannot write the log {args.log}: {e}")
-    report(log, rig if args.sim else None, tracked=args.tracker is not None)
+    source = ("the overhead tracker's object poses" if args.tracker is not None else
+              "the simulator's true object poses" if args.objects == "true" else "the TCPs' object estimate")
+    report(log, rig if args.sim else None, source)
     if isinstance(log.error, KeyboardInterrupt):
         return 130
     if log.error is not None:
@@ -252,32 +254,38 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def report(log, sim_rig=None, tracked: bool = False) -> None:
+def report(log, sim_rig=None, source: str = "the TCPs' estimate") -> None:
+    """What stopped the run; the task's metrics on the object poses the loop used (`source`); against the
+    simulator, those poses against its truth and its own episode's end."""
     steps = len(log)
     ms = 1e3 * float(np.median(log.compute_s)) if steps else 0.0
     read = "; the tracker read success" if log.success and not log.stopped_by.startswith("success") else ""
     print(f"{log.task}: {steps} steps, stopped by {log.stopped_by}{read}; {ms:.1f} ms of compute per step (median), "
           f"{log.overruns} steps over the period")
-    if tracked and steps:
+    if not steps:
+        return
+
+    def metrics(m, names):
+        return ", ".join(f"{k} {v:.2f}" for k, v in m.items() if k in names)
+
+    print(f"the task's metrics on {source}: {metrics(log.metrics, log.metrics)}")
+    if source.startswith("the overhead tracker"):
         print("objects at the end, as the overhead tracker measured them (task frame): " + "; ".join(
             f"({1e3 * x:.1f}, {1e3 * y:.1f}, {1e3 * z:.1f}) mm, {np.rad2deg(yaw):.1f}°"
             for x, y, z, yaw in log.objects[-1]))
-    if sim_rig is None or not steps:
+    if sim_rig is None:
         return
     truth, seen = sim_rig.objects(), np.asarray(log.objects[-1])
     err_mm = 1e3 * float(np.max(np.linalg.norm(seen[:, :3] - truth[:, :3], axis=-1)))
     err_deg = float(np.rad2deg(np.max(np.abs((seen[:, 3] - truth[:, 3] + np.pi / 2) % np.pi - np.pi / 2))))
     print(f"object poses the loop used, at the end, against the simulator's truth: {err_mm:.1f} mm, {err_deg:.1f}° "
           "(yaw modulo a half turn)")
-    names = sim_rig.env.eval_metrics
-
-    def metrics(m):
-        return ", ".join(f"{k} {v:.2f}" for k, v in m.items() if k in names)
-
     if sim_rig.end_step is None:
-        print(f"simulator: its episode had not ended by step {steps}; now {metrics(sim_rig.metrics)}")
+        print(f"simulator: its episode had not ended by step {steps}; now "
+              f"{metrics(sim_rig.metrics, sim_rig.env.eval_metrics)}")
     else:
-        print(f"simulator: its episode ended at step {sim_rig.end_step}: {metrics(sim_rig.end_metrics)}")
+        print(f"simulator: its episode ended at step {sim_rig.end_step}: "
+              f"{metrics(sim_rig.end_metrics, sim_rig.env.eval_metrics)}")
 
 
 if __name__ == "__main__":

@@ -325,6 +325,7 @@ def test_the_shipped_reorient_policy_runs_the_loop_against_the_simulator(reorien
     assert run_robot.main(["--policy", str(reorient_npz), "--sim", "--log", str(log_path)]) == 0
     out = capsys.readouterr().out
     assert "bi_reorient:" in out and "stopped by success (estimated)" in out, out
+    assert "the task's metrics on the TCPs' object estimate: translation_error_mm " in out and "success 1.00" in out
     ended = out.split("simulator: its episode ended at step ")[1].splitlines()[0]
     metrics = dict(item.rsplit(" ", 1) for item in ended.split(": ", 1)[1].split(", "))
     assert float(metrics["success"]) == 1.0
@@ -486,8 +487,16 @@ def test_run_robot_advances_the_goal_on_an_overhead_trackers_objects(reorient_np
     argv = ["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40", "--steps", "2", "--tracker", str(path),
             "--log", str(log_path)]
     assert run_robot.main(argv) == 0, capsys.readouterr().err
-    assert "as the overhead tracker measured them (task frame): (" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "as the overhead tracker measured them (task frame): (" in out
+    # the paper's real-world row on the marker: drift from where it started, angle from the 40° goal
+    line = out.split("the task's metrics on the overhead tracker's object poses: ")[1].splitlines()[0]
+    metrics = dict(item.rsplit(" ", 1) for item in line.split(", "))
+    assert float(metrics["translation_error_mm"]) < 1.0 and float(metrics["success"]) == 0.0
+    assert float(metrics["orientation_error_deg"]) == pytest.approx(35.5, abs=1.0)
     with np.load(log_path) as data:
+        assert float(data["metric_orientation_error_deg"]) == pytest.approx(float(metrics["orientation_error_deg"]),
+                                                                            abs=0.01)
         objects = data["objects"]
         assert objects.shape == (2, 1, 4) and str(data["stopped_by"]) == "max_steps"
         np.testing.assert_allclose(objects[:, 0, :2], np.broadcast_to(seen[0, :2], (2, 2)), atol=1.5e-3)

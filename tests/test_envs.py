@@ -830,6 +830,10 @@ def test_the_robots_goal_tracker_advances_as_task_step_does(task):
         assert np.allclose(tracker.observation(step_info["target"]), want, atol=1e-6), (xyz, yaw)
         assert tracker.success == bool(m[success]), (xyz, yaw)
         assert tracker.failed == (bool(done) and not bool(m[success])), (xyz, yaw)
+        # and the env's evaluation metrics on the same poses (mm and degrees)
+        assert tracker.metrics and set(tracker.metrics) <= set(m), sorted(tracker.metrics)
+        for key, value in tracker.metrics.items():
+            assert value == pytest.approx(float(m[key]), abs=1e-3), (key, xyz, yaw)
         seen.append(tracker.success)
     assert seen[-2:] == [True, True] and not any(seen[:-2]), seen
     if task == "bi_gather":  # rebuilt at t = h through the moved cube, or through the TCPs

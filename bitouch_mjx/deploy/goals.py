@@ -75,6 +75,7 @@ class GoalTracker:
     def __init__(self, env, info: dict):
         self.env, self.config, self.info = env, env.config, dict(info)
         self.steps, self.success, self.failed = 0, False, False
+        self.metrics: dict[str, float] = {}  # the env's eval metrics (its keys) on the poses given, after each step
 
     def observation(self, target_world) -> np.ndarray:
         info = {k: jnp.asarray(v) for k, v in self.info.items()}
@@ -108,6 +109,8 @@ class ReorientTracker(GoalTracker):
         self.success = info["hold"] >= c.hold_steps
         drift = np.linalg.norm(objects[0, :2] - self.start_xy)
         self.failed = (drift > c.max_drift_m or objects[0, 2] < 0.0) and not self.success
+        self.metrics = dict(translation_error_mm=1e3 * drift, success=float(self.success),
+                            orientation_error_deg=float(np.rad2deg(abs(_wrap(objects[0, 3] - info["goal_angle"])))))
 
 
 class PushTracker(GoalTracker):
@@ -115,6 +118,7 @@ class PushTracker(GoalTracker):
         super().__init__(env, info)
         goals, _ = env.goals({k: jnp.asarray(v) for k, v in info.items()})
         self.goal_points = np.asarray(goals)  # fixed for the episode
+        self.errors: list[float] = []  # the paper's trajectory error is their mean
 
     def estimate(self, tcp_task):
         tcp = np.asarray(tcp_task, np.float64)
@@ -131,6 +135,9 @@ class PushTracker(GoalTracker):
         error = float(_path_distance(jnp.asarray(objects[0, :2], jnp.float32), info["path_kind"], info["path_param"],
                                      c.sine_period_m, (c.path_x_m[0], c.path_x_m[1] + 0.05)))
         self.failed = error > c.max_path_error_m and not self.success
+        self.errors.append(error)
+        self.metrics = dict(trajectory_error_mm=1e3 * float(np.mean(self.errors)), success=float(self.success),
+                            goals_reached=float(info["goal_index"]), sinusoidal_path=float(info["path_kind"]))
 
 
 class LiftTracker(GoalTracker):
@@ -150,6 +157,8 @@ class LiftTracker(GoalTracker):
         self.success = info["goal_index"] >= c.n_goals
         dropped = objects[0, 2] < tcp[:, 2].mean() - c.drop_lag_m or np.linalg.norm(objects[0, :2]) > 0.1
         self.failed = dropped and not self.success
+        self.metrics = dict(goal_reached=float(self.success), goals_reached=float(info["goal_index"]),
+                            height_mm=1e3 * (objects[0, 2] - info["z0"]))
 
 
 class GatherTracker(GoalTracker):
@@ -173,8 +182,11 @@ class GatherTracker(GoalTracker):
         if self.steps % c.gum_interval == 0:  # the env's t counts control steps from 1, as self.steps
             ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
             info["gum"] = self.line(*ends)
-        self.success = np.linalg.norm(objects[0, :2] - objects[1, :2]) < c.success_distance_m
+        distance = np.linalg.norm(objects[0, :2] - objects[1, :2])
+        self.success = distance < c.success_distance_m
         self.failed = bool(np.any(objects[:, 2] < -0.05)) and not self.success
+        self.metrics = dict(success=float(self.success), distance_mm=1e3 * distance,
+                            steps_to_success=float(self.steps if self.success else 0))
 
 
 def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path: tuple[str, float] | None = None,

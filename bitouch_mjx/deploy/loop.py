@@ -52,6 +52,7 @@ class Log:
     objects: list = dataclasses.field(default_factory=list)  # (n_obj, 4) the object poses the tracker was given
     compute_s: list = dataclasses.field(default_factory=list)  # the loop's own work a step, rig calls excluded
     overruns: int = 0  # steps that took longer than the period (the next then waited a whole period)
+    metrics: dict = dataclasses.field(default_factory=dict)  # the env's eval metrics on `objects`, at the end
     success: bool = False
     stopped_by: str = ""
     error: BaseException | None = None  # what stopped the run, if not the loop itself
@@ -64,6 +65,7 @@ class Log:
                ("tactile", "proprio", "action", "target_world", "measured_task", "objects", "compute_s")}
         out.update(task=np.asarray(self.task), success=np.asarray(self.success), stopped_by=np.asarray(self.stopped_by),
                    overruns=np.asarray(self.overruns))
+        out.update({f"metric_{k}": np.asarray(v) for k, v in self.metrics.items()})
         return out
 
 
@@ -157,7 +159,7 @@ class ControlLoop:
                 for name, value in (("tactile", tactile), ("proprio", proprio), ("action", action),
                                     ("target_world", np.asarray(target)), ("measured_task", tcp), ("objects", objects)):
                     getattr(log, name).append(value)
-                log.success = tracker.success
+                log.success, log.metrics = tracker.success, dict(tracker.metrics)
                 how = "" if self.tracked else " (estimated)"
                 strayed = self._strayed(tcp, target)
                 if strayed:
