@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from bitouch_mjx.deploy import aruco, camera
+from fake_capture import Capture
 
 SIZE = (1280, 720)
 K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
@@ -72,30 +73,6 @@ def render(markers, task_from_camera=None, supersample=4) -> np.ndarray:
 
 def table_scene():
     return [(i, 0.04, marker_pose(x, y, 0.0, yaw)) for i, (x, y, yaw) in TABLE.items()]
-
-
-class Capture:
-    """cv2.VideoCapture's read/grab/release over a list of frames (the last one repeats)."""
-
-    def __init__(self, frames):
-        self.frames, self.reads, self.released = list(frames), 0, False
-
-    def isOpened(self):
-        return True
-
-    def set(self, *args):
-        return True
-
-    def grab(self):
-        return True
-
-    def read(self):
-        frame = self.frames[min(self.reads, len(self.frames) - 1)]
-        self.reads += 1
-        return True, (None if frame is None else frame.copy())
-
-    def release(self):
-        self.released = True
 
 
 def test_the_camera_is_located_from_the_table_markers():

@@ -9,6 +9,7 @@ import pytest
 
 from bitouch_mjx import envs, run_robot
 from bitouch_mjx.deploy import arms, camera, goals, loop, mg400, rigs
+from fake_capture import Capture
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -260,27 +261,12 @@ class FakeMG400:
         self.closed = True
 
 
-class FakeCapture:
-    """cv2.VideoCapture of a TacTip whose whole crop is bright."""
+TACTIP_FRAME = np.zeros((480, 640, 3), np.uint8)
+TACTIP_FRAME[105:425, 160:480] = 255  # a TacTip whose whole crop is bright
 
-    def __init__(self, source):
-        self.frame = np.zeros((480, 640, 3), np.uint8)
-        self.frame[105:425, 160:480] = 255
 
-    def isOpened(self):
-        return True
-
-    def set(self, *args):
-        return True
-
-    def grab(self):
-        return True
-
-    def read(self):
-        return True, self.frame.copy()
-
-    def release(self):
-        pass
+def FakeCapture(source):  # noqa: N802 - stands in for cv2.VideoCapture
+    return Capture([TACTIP_FRAME])
 
 
 def test_the_real_rig_reads_feedback_poses_and_camera_frames_and_servos_each_arm(monkeypatch):
@@ -290,7 +276,7 @@ def test_the_real_rig_reads_feedback_poses_and_camera_frames_and_servos_each_arm
     rig = rigs.RealRig(arm_pair, [camera.TactileCamera(0), camera.TactileCamera(1)])
     np.testing.assert_allclose(rig.poses(), [[300, 0, 10, 5], [280, 5, 12, -5]])
     images = rig.images()  # TactileCamera.read's preprocessed images, as they are
-    np.testing.assert_array_equal(images, np.stack([camera.preprocess(FakeCapture(0).frame)] * 2))
+    np.testing.assert_array_equal(images, np.stack([camera.preprocess(TACTIP_FRAME)] * 2))
     rig.act(np.zeros(6), np.array([[301, 0, 10, 5], [281, 5, 12, -5]]))
     assert arm_pair[0].sent == [(301, 0, 10, 5)] and arm_pair[1].sent == [(281, 5, 12, -5)]
     arm_pair[1].mode = 9  # Dobot's ERROR
@@ -395,7 +381,7 @@ def test_run_robot_drives_the_arms_and_writes_the_log(reorient_npz, fake_hardwar
     assert fake_hardware[0].max_step == run_robot.SERVO_STEP_LIMIT
     with np.load(log_path) as data:
         assert data["action"].shape == (3, 6) and str(data["stopped_by"]) == "max_steps"
-        seen = loop.resize(np.stack([camera.preprocess(FakeCapture(0).frame)] * 2), 64)
+        seen = loop.resize(np.stack([camera.preprocess(TACTIP_FRAME)] * 2), 64)
         np.testing.assert_allclose(data["tactile"][0], seen)  # the cameras' images, at the policy's 64²
     # the first ServoP within one full-speed step of where the arm was: 5 mm/s along x and y each
     # (0.5·√2 mm in 0.1 s), 10°/s (1°)
@@ -470,7 +456,7 @@ def tracker_file(tmp_path, objects_at, n_objects=1) -> Path:
     scene = test_aruco.table_scene() + [(i, 0.03, test_aruco.marker_pose(x, y, z + 0.03, np.rad2deg(yaw)))
                                         for i, (x, y, z, yaw) in enumerate(objects_at)]
     frame = test_aruco.render(scene)
-    return path, lambda source: test_aruco.Capture([frame]) if source == "overhead" else FakeCapture(source)
+    return path, lambda source: Capture([frame]) if source == "overhead" else FakeCapture(source)
 
 
 def test_run_robot_advances_the_goal_on_an_overhead_trackers_objects(reorient_npz, fake_hardware, tmp_path,
