@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -230,7 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, RuntimeError, ValueError, KeyboardInterrupt) as e:  # an arm or a camera that does not answer
         close_all(opened)
         return 130 if isinstance(e, KeyboardInterrupt) else cli.fail(PROG, str(e))
-    previous = {s: signal.signal(s, _stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    # Python lets only the main thread set handlers; elsewhere (a notebook's worker thread) SIGTERM keeps its own
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGTERM, signal.SIGHUP)} if in_main else {}
     try:
         log = control.run(args.steps or int(env.config.episode_length))
     finally:

@@ -405,6 +405,19 @@ def test_ctrl_c_on_the_robot_keeps_the_log(reorient_npz, fake_hardware, tmp_path
     assert all(arm.closed for arm in fake_hardware)
 
 
+def test_run_robot_runs_outside_the_main_thread(reorient_npz, fake_hardware, capsys):
+    # where no signal handler can be set (a notebook's worker thread): the run goes on without them
+    import threading
+
+    codes = []
+    argv = ["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40", "--steps", "2"]
+    worker = threading.Thread(target=lambda: codes.append(run_robot.main(argv)))
+    worker.start()
+    worker.join()
+    assert codes == [0] and [len(arm.sent) for arm in fake_hardware] == [2, 2]
+    assert all(arm.closed for arm in fake_hardware)
+
+
 def test_an_arm_in_error_mode_is_not_driven(reorient_npz, fake_hardware, monkeypatch, capsys):
     init = FakeMG400.__init__
 
