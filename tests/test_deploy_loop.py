@@ -540,3 +540,15 @@ def test_bi_lifts_goals_count_a_trackers_heights_from_its_first_reading():
     untared = goals.start(env, tcp)  # no measurement at the start: heights as given
     untared.update(tcp, low - [0, 0, 0.003, 0])
     assert untared.info["goal_index"] == 0 and untared.z_offset == 0.0
+
+
+def test_a_reoriented_objects_start_is_checked_against_the_envs():
+    # bi_reorient's goal is an angle from its episodes' start at 0°: a marker stuck on turned would aim it wrong
+    env = envs.make("bi_reorient", image_size=8)
+    tcp = np.asarray(env.rest_tcp_task, np.float64)
+    with pytest.raises(ValueError, match="reads 30.0° at the start"):
+        goals.start(env, tcp, np.array([[0.0, 0.0, 0.03, np.deg2rad(30)]]), goal_angle=np.deg2rad(40))
+    with pytest.raises(ValueError, match="reads -178.0° at the start"):
+        goals.start(env, tcp, np.array([[0.0, 0.0, 0.03, np.deg2rad(-178)]]), goal_angle=np.deg2rad(40))
+    tracker = goals.start(env, tcp, np.array([[0.01, 0.0, 0.03, np.deg2rad(8)]]), goal_angle=np.deg2rad(40))
+    np.testing.assert_allclose(tracker.start_xy, [0.01, 0.0])

@@ -56,6 +56,7 @@ def _goal_obs(env):
 
 
 _path_distance = jax.jit(bi_push.distance_to_path, static_argnums=(3, 4))
+START_YAW_TOLERANCE = np.deg2rad(10.0)  # bi_reorient's object at the start, against the env's 0°
 
 
 def _finite(name, value) -> float:
@@ -216,8 +217,11 @@ def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path:
         if sign is not None and np.sign(goal_angle) != sign:
             raise ValueError(f"the policy was trained on {c.goal_direction} goals only; "
                              f"{np.rad2deg(goal_angle):.1f}° is the other way")
-        start_xy = (_held_object(tcp) if objects is None else np.asarray(objects, np.float64))[0, :2]
-        return ReorientTracker(env, dict(goal_angle=goal_angle, subgoal=1, hold=0), start_xy)
+        start = _held_object(tcp) if objects is None else np.asarray(objects, np.float64)
+        if abs(_wrap(start[0, 3])) > START_YAW_TOLERANCE:  # the goal is an angle from the env's start at 0
+            raise ValueError(f"the object reads {np.rad2deg(start[0, 3]):.1f}° at the start, where the env's episodes "
+                             "start at 0° (a tracker's marker turned? see its yaw_offset_deg)")
+        return ReorientTracker(env, dict(goal_angle=goal_angle, subgoal=1, hold=0), start[0, :2])
     if env.task == "bi_push":
         if path is None:
             raise ValueError("bi_push needs a path: linear with a slope, or sinusoidal with an amplitude (m)")
