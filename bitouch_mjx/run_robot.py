@@ -174,7 +174,7 @@ def build_loop(args, policy, env, opened: list):
         devices.append(MG400(host, limits_mm=box, max_step_mm=SERVO_STEP_LIMIT[0], max_step_deg=SERVO_STEP_LIMIT[1]))
         opened.append(devices[-1])
     for source in (args.camera1, args.camera2):
-        devices.append(TactileCamera(int(source) if source.isdigit() else source))
+        devices.append(TactileCamera(int(source) if source.isdigit() else source, background=True))
         opened.append(devices[-1])
     rig = rigs.RealRig(devices[:2], devices[2:])
     return loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, objects, **goal), translate=translate,
@@ -191,7 +191,7 @@ def open_tracker(path: Path, task: str, n_objects: int):
         raise cli.UsageError(str(e)) from None
     if len(config.objects) != n_objects:
         raise cli.UsageError(f"{path} follows {len(config.objects)} object(s); {task} has {n_objects}")
-    return aruco.ObjectTracker.open(config)
+    return aruco.ObjectTracker.open(config, background=True)
 
 
 def close_all(opened: list) -> None:

@@ -75,3 +75,50 @@ def test_the_camera_drops_the_buffered_frame_and_checks_the_resolution():
     cam.capture = _FakeCapture([stale, np.zeros((720, 1280, 3), np.uint8)])
     with pytest.raises(RuntimeError, match="1280×720 frames, not 640×480"):
         cam.read()
+
+
+class _NumberedCamera:
+    """Frames numbered 0, 1, ... every period_s; read() waits for the next; fails after `fail_after`."""
+
+    def __init__(self, period_s=0.01, fail_after=None):
+        self.period_s, self.fail_after, self.count, self.released = period_s, fail_after, 0, False
+
+    def read(self):
+        import time
+
+        time.sleep(self.period_s)
+        if self.fail_after is not None and self.count >= self.fail_after:
+            return False, None
+        self.count += 1
+        return True, np.full((480, 640), self.count - 1, np.uint8)
+
+    def release(self):
+        self.released = True
+
+
+def test_a_background_capture_gives_the_newest_frame_and_never_one_twice():
+    import time
+
+    source = _NumberedCamera()
+    capture = camera.BackgroundCapture(source)
+    time.sleep(0.15)  # some 15 frames delivered meanwhile; a plain capture would give the first
+    ok, first = capture.read()
+    assert ok and first[0, 0] >= 5
+    _, second = capture.read()  # waits for the next frame rather than repeat this one
+    assert second[0, 0] > first[0, 0]
+    frame = camera.fresh_frame(capture, (640, 480))
+    assert frame[0, 0] > second[0, 0]
+    capture.release()
+    assert source.released and not capture._thread.is_alive()
+
+
+def test_a_background_capture_reports_a_failed_or_silent_camera_as_no_frame():
+    capture = camera.BackgroundCapture(_NumberedCamera(fail_after=2))
+    assert capture.read()[0] and capture.read()[0]
+    with pytest.raises(RuntimeError, match="the camera gave no frame"):
+        camera.fresh_frame(capture, (640, 480))
+    capture.release()
+    silent = camera.BackgroundCapture(_NumberedCamera(period_s=5.0), timeout_s=0.05)
+    assert silent.read() == (False, None)  # nothing within its timeout
+    silent.release()  # waits timeout_s for the read in progress, then releases the camera anyway
+    assert silent.capture.released

@@ -266,7 +266,7 @@ TACTIP_FRAME[105:425, 160:480] = 255  # a TacTip whose whole crop is bright
 
 
 def FakeCapture(source):  # noqa: N802 - stands in for cv2.VideoCapture
-    return Capture([TACTIP_FRAME])
+    return Capture([TACTIP_FRAME], period_s=1 / 30)  # a 30 fps camera
 
 
 def test_the_real_rig_reads_feedback_poses_and_camera_frames_and_servos_each_arm(monkeypatch):
@@ -469,7 +469,7 @@ def tracker_file(tmp_path, objects_at, n_objects=1) -> Path:
     scene = test_aruco.table_scene() + [(i, 0.03, test_aruco.marker_pose(x, y, z + 0.03, np.rad2deg(yaw)))
                                         for i, (x, y, z, yaw) in enumerate(objects_at)]
     frame = test_aruco.render(scene)
-    return path, lambda source: Capture([frame]) if source == "overhead" else FakeCapture(source)
+    return path, lambda source: Capture([frame], period_s=1 / 30) if source == "overhead" else FakeCapture(source)
 
 
 def test_run_robot_advances_the_goal_on_an_overhead_trackers_objects(reorient_npz, fake_hardware, tmp_path,

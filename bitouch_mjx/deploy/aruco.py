@@ -237,8 +237,9 @@ class ObjectTracker:
                                "objects in view first")
 
     @classmethod
-    def open(cls, config: TrackerConfig, require_objects: bool = True) -> "ObjectTracker":
-        capture = camera_lib.open_capture(config.camera, config.frame_size)
+    def open(cls, config: TrackerConfig, require_objects: bool = True, background: bool = False) -> "ObjectTracker":
+        """With background, the camera is read on its own thread (camera.BackgroundCapture), as in a run."""
+        capture = camera_lib.open_capture(config.camera, config.frame_size, background)
         try:
             return cls(capture, config, require_objects)
         except BaseException:

@@ -4,11 +4,15 @@
     with TactileCamera(0) as cam:
         image = cam.read()          # (128, 128) float32, each pixel 0 or 1, from a fresh 640 × 480 frame
 
-OpenCV does every step; `preprocess` also takes frames from elsewhere (a recording, a test).
+OpenCV does every step; `preprocess` also takes frames from elsewhere (a recording, a test). On the robot
+each camera is read on its own thread (`background=True`), so that a control step takes the newest frames
+at once instead of waiting up to a frame for each camera in turn.
 """
 from __future__ import annotations
 
 import dataclasses
+import threading
+import time
 
 import cv2
 import numpy as np
@@ -39,15 +43,69 @@ def preprocess(frame: np.ndarray, config: CameraConfig = CameraConfig()) -> np.n
     return binary.astype(np.float32) / 255.0
 
 
-def open_capture(source: int | str, frame_size: tuple[int, int]):
-    """An OpenCV capture asked for frame_size (width, height) frames, holding only the newest."""
+def open_capture(source: int | str, frame_size: tuple[int, int], background: bool = False):
+    """An OpenCV capture asked for frame_size (width, height) frames, holding only the newest; with
+    background, read on its own thread (BackgroundCapture)."""
     capture = cv2.VideoCapture(source)
     if not capture.isOpened():
         raise RuntimeError(f"cannot open camera {source!r}")
     capture.set(cv2.CAP_PROP_FRAME_WIDTH, frame_size[0])
     capture.set(cv2.CAP_PROP_FRAME_HEIGHT, frame_size[1])
     capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued a while ago
-    return capture
+    return BackgroundCapture(capture) if background else capture
+
+
+class BackgroundCapture:
+    """A capture read continuously on a daemon thread; read() returns the newest frame not yet returned,
+    at once when the camera is faster than the caller, so several cameras' waits overlap instead of adding
+    up (benchmarks/camera_wait.py). grab() does nothing: the thread already keeps only the newest frame.
+    No frame within timeout_s, or the camera failing, is read() → (False, None), as cv2's capture says it."""
+
+    def __init__(self, capture, timeout_s: float = 1.0):
+        self.capture, self.timeout_s = capture, timeout_s
+        self._new = threading.Condition()
+        self._frame, self._fresh, self._running = None, False, True
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while self._running:
+            try:
+                ok, frame = self.capture.read()
+            except Exception:  # noqa: BLE001 - a failing camera is reported to read() as no frame
+                ok, frame = False, None
+            with self._new:
+                if not ok or frame is None:
+                    self._running = False
+                else:
+                    self._frame, self._fresh = frame, True
+                self._new.notify_all()
+
+    def isOpened(self):  # noqa: N802 - cv2's name
+        return self.capture.isOpened()
+
+    def set(self, *args):
+        return self.capture.set(*args)
+
+    def grab(self):
+        return True
+
+    def read(self):
+        deadline = time.monotonic() + self.timeout_s
+        with self._new:
+            while not self._fresh and self._running:
+                if not self._new.wait(deadline - time.monotonic()):
+                    break
+            if not self._fresh:
+                return False, None
+            self._fresh = False
+            return True, self._frame
+
+    def release(self):
+        with self._new:
+            self._running = False
+        self._thread.join(self.timeout_s)  # a read in progress ends within a frame
+        self.capture.release()
 
 
 def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:
@@ -67,9 +125,9 @@ def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:
 class TactileCamera:
     """One sensor's USB camera through OpenCV; `read` returns the preprocessed newest frame."""
 
-    def __init__(self, source: int | str = 0, config: CameraConfig = CameraConfig()):
+    def __init__(self, source: int | str = 0, config: CameraConfig = CameraConfig(), background: bool = False):
         self.config = config
-        self.capture = open_capture(source, FRAME_SIZE)
+        self.capture = open_capture(source, FRAME_SIZE, background)
 
     def read(self) -> np.ndarray:
         return preprocess(fresh_frame(self.capture, FRAME_SIZE), self.config)
