@@ -138,6 +138,7 @@ class Detector:
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX  # sub-pixel corners: ~0.1 px, not 0.5
         self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)),
                                                  params)
+        self.duplicates: set[int] = set()
 
     def __call__(self, frame: np.ndarray) -> dict[int, np.ndarray]:
         """id → (4, 2) corner pixels of every marker seen once in the frame (BGR or gray); the ids seen more
