@@ -237,9 +237,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         log = control.run(args.steps or int(env.config.episode_length))
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-        close_all(opened)
+        try:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        finally:  # a signal landing here still leaves every device closed
+            close_all(opened)
     if args.log is not None:
         try:
             print(f"log: {loop.save_log(log, args.log)} ({len(log)} steps)")
@@ -271,7 +273,8 @@ def report(log, sim_rig=None, source: str = "the TCPs' estimate") -> None:
     def metrics(m, names):
         return ", ".join(f"{k} {v:.2f}" for k, v in m.items() if k in names)
 
-    print(f"the task's metrics on {source}: {metrics(log.metrics, log.metrics)}")
+    caveat = "" if log.metrics_measured else " (not a measurement: the TCPs do not show this task's object)"
+    print(f"the task's metrics on {source}: {metrics(log.metrics, log.metrics)}{caveat}")
     if source.startswith("the overhead tracker"):
         print("objects at the end, as the overhead tracker measured them (task frame): " + "; ".join(
             f"({1e3 * x:.1f}, {1e3 * y:.1f}, {1e3 * z:.1f}) mm, {np.rad2deg(yaw):.1f}°"

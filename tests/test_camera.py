@@ -90,7 +90,7 @@ class _NumberedCamera:
         if self.fail_after is not None and self.count >= self.fail_after:
             return False, None
         self.count += 1
-        return True, np.full((480, 640), self.count - 1, np.uint8)
+        return True, np.full((480, 640), (self.count - 1) % 256, np.uint8)
 
     def release(self):
         self.released = True
@@ -112,6 +112,35 @@ def test_a_background_capture_gives_the_newest_frame_and_never_one_twice():
     assert source.released and not capture._thread.is_alive()
 
 
+def test_a_frame_handed_over_is_not_the_cameras_own_buffer():
+    import time
+
+    class Reusing(_NumberedCamera):  # fills one array again and again, as some backends do
+        buffer = np.zeros((480, 640), np.uint8)
+
+        def read(self):
+            ok, frame = super().read()
+            self.buffer[:] = frame
+            return ok, self.buffer
+
+    capture = camera.BackgroundCapture(Reusing())
+    _, frame = capture.read()
+    seen = int(frame[0, 0])
+    time.sleep(0.05)  # five more frames into the camera's buffer
+    assert int(frame[0, 0]) == seen
+    capture.release()
+
+
+def test_a_stalled_camera_is_released_only_when_its_read_returns():
+    import time
+
+    stalled = camera.BackgroundCapture(_NumberedCamera(period_s=0.3), timeout_s=0.05)
+    stalled.release()
+    assert not stalled.capture.released
+    time.sleep(0.6)
+    assert stalled.capture.released and not stalled._thread.is_alive()
+
+
 def test_a_background_capture_reports_a_failed_or_silent_camera_as_no_frame():
     capture = camera.BackgroundCapture(_NumberedCamera(fail_after=2))
     assert capture.read()[0] and capture.read()[0]
@@ -120,5 +149,5 @@ def test_a_background_capture_reports_a_failed_or_silent_camera_as_no_frame():
     capture.release()
     silent = camera.BackgroundCapture(_NumberedCamera(period_s=5.0), timeout_s=0.05)
     assert silent.read() == (False, None)  # nothing within its timeout
-    silent.release()  # waits timeout_s for the read in progress, then releases the camera anyway
-    assert silent.capture.released
+    silent.release()  # waits timeout_s for the read in progress; the thread closes the camera once it returns,
+    assert not silent.capture.released  # never during the read

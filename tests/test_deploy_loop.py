@@ -413,8 +413,8 @@ def test_run_robot_runs_outside_the_main_thread(reorient_npz, fake_hardware, cap
     argv = ["--policy", str(reorient_npz), "--no-gan", "--goal-angle-deg", "40", "--steps", "2"]
     worker = threading.Thread(target=lambda: codes.append(run_robot.main(argv)))
     worker.start()
-    worker.join()
-    assert codes == [0] and [len(arm.sent) for arm in fake_hardware] == [2, 2]
+    worker.join(120)
+    assert not worker.is_alive() and codes == [0] and [len(arm.sent) for arm in fake_hardware] == [2, 2]
     assert all(arm.closed for arm in fake_hardware)
 
 

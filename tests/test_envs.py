@@ -807,7 +807,15 @@ def test_the_robots_goal_tracker_advances_as_task_step_does(task):
         cube2 = start[1, :2]
         path = [((-0.05, -0.01, z), 0.1)] * 3 + [((*(cube2 - [0.08, 0.0]), z), 0.0)]
         off = ((-0.05, -0.01, -0.1), 0.0)  # fallen off the table
+    if task in ("bi_reorient", "bi_push"):  # a few mm off the start or the path, by a different amount each
+        # step, so that the drift and the mean path error below are not zero
+        path = [((x + 0.001 * (i % 4), y + 0.0015 * (i % 3), zz), yaw) for i, ((x, y, zz), yaw) in enumerate(path)]
     success = {"bi_lift": "goal_reached"}.get(task, "success")
+
+    def same_metrics(tracker, m, where):
+        assert tracker.metrics and set(tracker.metrics) <= set(m), sorted(tracker.metrics)
+        for key, value in tracker.metrics.items():
+            assert value == pytest.approx(float(m[key]), abs=1e-3), (key, where)
 
     def tracker_at(steps):
         tracker = goals.from_episode(env, info, tcp, start)
@@ -820,6 +828,7 @@ def test_the_robots_goal_tracker_advances_as_task_step_does(task):
     tracker = tracker_at(int(info.get("t", 0)))
     tracker.update(tcp, np.asarray(env.object_poses(d)))
     assert bool(done) and not bool(m[success]) and tracker.failed and not tracker.success
+    same_metrics(tracker, m, off)
     # The path to success
     tracker, seen, step_info = tracker_at(int(info.get("t", 0))), [], info
     for xyz, yaw in path + path[-1:]:  # and one step past success: the goal counters stop where the env's do
@@ -830,10 +839,7 @@ def test_the_robots_goal_tracker_advances_as_task_step_does(task):
         assert np.allclose(tracker.observation(step_info["target"]), want, atol=1e-6), (xyz, yaw)
         assert tracker.success == bool(m[success]), (xyz, yaw)
         assert tracker.failed == (bool(done) and not bool(m[success])), (xyz, yaw)
-        # and the env's evaluation metrics on the same poses (mm and degrees)
-        assert tracker.metrics and set(tracker.metrics) <= set(m), sorted(tracker.metrics)
-        for key, value in tracker.metrics.items():
-            assert value == pytest.approx(float(m[key]), abs=1e-3), (key, xyz, yaw)
+        same_metrics(tracker, m, (xyz, yaw))  # and the env's evaluation metrics on the same poses (mm, degrees)
         seen.append(tracker.success)
     assert seen[-2:] == [True, True] and not any(seen[:-2]), seen
     if task == "bi_gather":  # rebuilt at t = h through the moved cube, or through the TCPs

@@ -65,6 +65,7 @@ class BackgroundCapture:
         self.capture, self.timeout_s = capture, timeout_s
         self._new = threading.Condition()
         self._frame, self._fresh, self._running = None, False, True
+        self._done = self._release_on_exit = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -72,6 +73,7 @@ class BackgroundCapture:
         while self._running:
             try:
                 ok, frame = self.capture.read()
+                frame = None if frame is None else frame.copy()  # a backend may reuse its buffer for the next
             except Exception:  # noqa: BLE001 - a failing camera is reported to read() as no frame
                 ok, frame = False, None
             with self._new:
@@ -80,6 +82,10 @@ class BackgroundCapture:
                 else:
                     self._frame, self._fresh = frame, True
                 self._new.notify_all()
+        with self._new:
+            self._done = True
+            if self._release_on_exit:  # release() gave up waiting: the capture is closed here, never mid-read
+                self.capture.release()
 
     def isOpened(self):  # noqa: N802 - cv2's name
         return self.capture.isOpened()
@@ -104,8 +110,13 @@ class BackgroundCapture:
     def release(self):
         with self._new:
             self._running = False
-        self._thread.join(self.timeout_s)  # a read in progress ends within a frame
-        self.capture.release()
+            self._new.notify_all()
+        self._thread.join(self.timeout_s)  # a read in progress ends within a frame, unless the camera stalls
+        with self._new:
+            if self._done:
+                self.capture.release()
+            else:
+                self._release_on_exit = True
 
 
 def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:

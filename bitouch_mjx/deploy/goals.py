@@ -187,7 +187,8 @@ class GatherTracker(GoalTracker):
         self.success = distance < c.success_distance_m
         self.failed = bool(np.any(objects[:, 2] < -0.05)) and not self.success
         self.metrics = dict(success=float(self.success), distance_mm=1e3 * distance,
-                            steps_to_success=float(self.steps if self.success else 0))
+                            steps_to_success=float(self.steps if self.success else 0),
+                            start_distance_mm=1e3 * self.start_distance)
 
 
 def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path: tuple[str, float] | None = None,
@@ -241,6 +242,7 @@ def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path:
     if env.task == "bi_gather":
         tracker = GatherTracker(env, {})
         objects = tracker.estimate(tcp) if objects is None else np.asarray(objects, np.float64)
+        tracker.start_distance = float(np.linalg.norm(objects[0, :2] - objects[1, :2]))
         tracker.info["gum"] = tracker.line(*(objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]))
         return tracker
     raise ValueError(f"no goal tracker for task {env.task!r}")

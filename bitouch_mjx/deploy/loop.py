@@ -53,6 +53,7 @@ class Log:
     compute_s: list = dataclasses.field(default_factory=list)  # the loop's own work a step, rig calls excluded
     overruns: int = 0  # steps that took longer than the period (the next then waited a whole period)
     metrics: dict = dataclasses.field(default_factory=dict)  # the env's eval metrics on `objects`, at the end
+    metrics_measured: bool = True  # False where `objects` is a TCP estimate the task's tracker does not trust
     success: bool = False
     stopped_by: str = ""
     error: BaseException | None = None  # what stopped the run, if not the loop itself
@@ -160,6 +161,7 @@ class ControlLoop:
                                     ("target_world", np.asarray(target)), ("measured_task", tcp), ("objects", objects)):
                     getattr(log, name).append(value)
                 log.success, log.metrics = tracker.success, dict(tracker.metrics)
+                log.metrics_measured = self.tracked or tracker.estimate_ends_run
                 how = "" if self.tracked else " (estimated)"
                 strayed = self._strayed(tcp, target)
                 if strayed:
