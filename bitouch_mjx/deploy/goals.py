@@ -220,8 +220,9 @@ def start(env, tcp_task, objects=None, *, goal_angle: float | None = None, path:
                              f"{np.rad2deg(goal_angle):.1f}° is the other way")
         start = _held_object(tcp) if objects is None else np.asarray(objects, np.float64)
         if abs(_wrap(start[0, 3])) > START_YAW_TOLERANCE:  # the goal is an angle from the env's start at 0
-            raise ValueError(f"the object reads {np.rad2deg(start[0, 3]):.1f}° at the start, where the env's episodes "
-                             "start at 0° (a tracker's marker turned? see its yaw_offset_deg)")
+            source = "the line through the TCPs" if objects is None else "the object poses given"
+            raise ValueError(f"the object reads {np.rad2deg(start[0, 3]):.1f}° at the start ({source}), where the env's "
+                             "episodes start at 0°: align the arms' start, or a tracker marker's yaw_offset_deg")
         return ReorientTracker(env, dict(goal_angle=goal_angle, subgoal=1, hold=0), start[0, :2])
     if env.task == "bi_push":
         if path is None:
