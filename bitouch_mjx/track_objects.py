@@ -25,7 +25,7 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--tracker", required=True, type=Path, help="the tracker's config (.json, see deploy.aruco)")
     p.add_argument("--print-markers", type=Path, default=None, metavar="DIR",
                    help="write each marker as a PNG to print (at the size its file name says) and stop")
-    p.add_argument("--frames", type=int, default=20, help="frames to watch (default 20)")
+    p.add_argument("--frames", type=cli.positive_int, default=20, help="frames to watch (default 20)")
     return p
 
 
@@ -53,20 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     from bitouch_mjx.deploy import aruco
 
     try:
-        if args.frames <= 0:
-            raise cli.UsageError(f"--frames must be positive, got {args.frames}")
-        try:
-            config = aruco.TrackerConfig.load(args.tracker)
-        except ValueError as e:
-            raise cli.UsageError(str(e)) from None
+        config = aruco.TrackerConfig.load(args.tracker)
         if args.print_markers is not None:
             for path in write_markers(config, args.print_markers):
                 print(path)
             return 0
         tracker = aruco.ObjectTracker.open(config, require_objects=False)  # the table first, objects later
-    except cli.UsageError as e:
-        return cli.fail(PROG, str(e))
-    except (OSError, RuntimeError) as e:  # no camera, a table marker unseen, a poor fit
+    except (ValueError, OSError, RuntimeError) as e:  # a bad config, no camera, a table marker unseen, a poor fit
         return cli.fail(PROG, str(e))
     try:
         position = 1e3 * tracker.task_from_camera[:3, 3]

@@ -289,7 +289,7 @@ def test_watching_prints_the_camera_and_each_frames_poses(tmp_path, monkeypatch,
 
 
 @pytest.mark.parametrize("argv, change, message", [
-    (["--frames", "0"], {}, "--frames must be positive"),
+    (["--frames", "0"], {}, "argument --frames: must be positive, got 0"),
     (["--fraems", "3"], {}, "unrecognized arguments"),
     ([], dict(camera_matrix=[[900, 0, 640]]), "camera_matrix must be"),
     ([], dict(table_markers={**{str(k): v for k, v in TABLE.items()}, "14": [0.1, 0.1, 0.0]}),
