@@ -173,8 +173,9 @@ def build_loop(args, policy, env, opened: list):
     for host, box in zip((args.arm1, args.arm2), rigs.dobot_limits(bridge)):
         devices.append(MG400(host, limits_mm=box, max_step_mm=SERVO_STEP_LIMIT[0], max_step_deg=SERVO_STEP_LIMIT[1]))
         opened.append(devices[-1])
-    for source in (args.camera1, args.camera2):
-        devices.append(TactileCamera(int(source) if source.isdigit() else source, background=True))
+    for arm, source in enumerate((args.camera1, args.camera2), 1):
+        devices.append(TactileCamera(int(source) if source.isdigit() else source, background=True,
+                                     name=f"arm{arm}'s TacTip camera {source!r}"))
         opened.append(devices[-1])
     rig = rigs.RealRig(devices[:2], devices[2:])
     return loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, objects, **goal), translate=translate,
@@ -279,6 +280,11 @@ def report(log, sim_rig=None, source: str = "the TCPs' estimate") -> None:
         print("objects at the end, as the overhead tracker measured them (task frame): " + "; ".join(
             f"({1e3 * x:.1f}, {1e3 * y:.1f}, {1e3 * z:.1f}) mm, {np.rad2deg(yaw):.1f}°"
             for x, y, z, yaw in log.objects[-1]))
+    if log.objects_missed:
+        missed = np.asarray(log.objects_missed)
+        held = int(np.count_nonzero(missed.max(axis=1)))
+        print(f"the overhead tracker held a last pose (marker unseen) on {held} of {len(missed)} steps"
+              + (f", at most {int(missed.max())} steps running" if held else ""))
     if sim_rig is None:
         return
     truth, seen = sim_rig.objects(), np.asarray(log.objects[-1])

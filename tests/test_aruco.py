@@ -131,8 +131,10 @@ def test_a_hidden_marker_keeps_its_last_pose_then_stops_the_run():
     frames = [seen, seen] + [seen] + [hidden] * 3  # two calibration frames, one seen, three hidden
     tracker = aruco.ObjectTracker(Capture(frames), config(max_missed=2))
     first = tracker()
+    assert tracker.missed == [0]
     np.testing.assert_array_equal(tracker(), first)
     np.testing.assert_array_equal(tracker(), first)
+    assert tracker.missed == [2]  # what the control loop logs (objects_missed)
     with pytest.raises(RuntimeError, match="not seen object marker 0 for 3 frame"):
         tracker()
 

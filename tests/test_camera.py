@@ -48,8 +48,10 @@ def test_bad_frames_and_sources_are_refused():
         camera.preprocess(np.zeros((480, 640), np.float32))
     with pytest.raises(ValueError, match="does not fit a frame of 320×240"):
         camera.preprocess(np.zeros((240, 320), np.uint8))
-    with pytest.raises(RuntimeError, match="cannot open camera"):
+    with pytest.raises(RuntimeError, match="cannot open camera '/nonexistent/video.mp4'"):
         camera.TactileCamera("/nonexistent/video.mp4")
+    with pytest.raises(RuntimeError, match="cannot open arm2's TacTip"):
+        camera.TactileCamera("/nonexistent/video.mp4", name="arm2's TacTip")
 
 
 class _FakeCapture:
@@ -67,13 +69,13 @@ class _FakeCapture:
 
 def test_the_camera_drops_the_buffered_frame_and_checks_the_resolution():
     cam = camera.TactileCamera.__new__(camera.TactileCamera)  # no device: a fake capture
-    cam.config = camera.CameraConfig()
+    cam.config, cam.name = camera.CameraConfig(), "arm1's TacTip"
     stale, fresh = frame_with_square(40, 40), frame_with_square(315, 260)
     cam.capture = _FakeCapture([stale, fresh])
     np.testing.assert_array_equal(cam.read(), camera.preprocess(fresh))
     assert cam.capture.grabbed == 1
     cam.capture = _FakeCapture([stale, np.zeros((720, 1280, 3), np.uint8)])
-    with pytest.raises(RuntimeError, match="1280×720 frames, not 640×480"):
+    with pytest.raises(RuntimeError, match="arm1's TacTip gives 1280×720 frames, not 640×480"):
         cam.read()
 
 
@@ -141,13 +143,26 @@ def test_a_stalled_camera_is_released_only_when_its_read_returns():
     assert stalled.capture.released and not stalled._thread.is_alive()
 
 
-def test_a_background_capture_reports_a_failed_or_silent_camera_as_no_frame():
+def test_a_background_capture_reports_a_failed_or_silent_camera_as_no_frame_and_says_which():
     capture = camera.BackgroundCapture(_NumberedCamera(fail_after=2))
     assert capture.read()[0] and capture.read()[0]
-    with pytest.raises(RuntimeError, match="the camera gave no frame"):
-        camera.fresh_frame(capture, (640, 480))
+    with pytest.raises(RuntimeError, match="^arm2's TacTip gave no frame: its read failed"):
+        camera.fresh_frame(capture, (640, 480), "arm2's TacTip")
     capture.release()
+
+    class Raising(_NumberedCamera):
+        def read(self):
+            raise OSError("VIDIOC_DQBUF: No such device")
+
+    raising = camera.BackgroundCapture(Raising())
+    with pytest.raises(RuntimeError, match="gave no frame: its read raised OSError: VIDIOC_DQBUF: No such device"):
+        camera.fresh_frame(raising, (640, 480))
+    raising.release()
+    assert raising.failure.startswith("its read raised")  # release() does not overwrite it
     silent = camera.BackgroundCapture(_NumberedCamera(period_s=5.0), timeout_s=0.05)
     assert silent.read() == (False, None)  # nothing within its timeout
+    with pytest.raises(RuntimeError, match="^the camera gave no frame: none within 0.05 s$"):
+        camera.fresh_frame(silent, (640, 480))
+    assert silent.failure is None  # still running: a slow camera, not a failed one
     silent.release()  # waits timeout_s for the read in progress; the thread closes the camera once it returns,
     assert not silent.capture.released  # never during the read

@@ -173,6 +173,27 @@ def test_the_loop_stops_at_the_trackers_success(env, bridge):
     assert log.stopped_by == "success (estimated)" and len(log) == 1
 
 
+def test_the_log_keeps_which_steps_a_tracker_held_a_pose_on(env, bridge, tmp_path, capsys):
+    class Holding:  # as aruco.ObjectTracker: `missed` counts the steps since its marker was last seen
+        def __init__(self):
+            self.gaps, self.missed = iter([0, 1, 2, 0, 1]), [0]
+
+        def __call__(self, tcp, tracker):
+            self.missed = [next(self.gaps)]
+            return tracker.estimate(tcp)
+
+    log = loop.ControlLoop(lambda obs: np.zeros(6), bridge, FakeRig(bridge),
+                           loop.tracker_factory(env, goal_angle=np.deg2rad(30)), objects=Holding(), period_s=0.0).run(5)
+    with np.load(loop.save_log(log, tmp_path / "log.npz")) as data:
+        np.testing.assert_array_equal(data["objects_missed"], [[0], [1], [2], [0], [1]])
+    run_robot.report(log, None, "the overhead tracker's object poses")
+    assert "held a last pose (marker unseen) on 3 of 5 steps, at most 2 steps running" in capsys.readouterr().out
+    # poses from elsewhere (the TCPs' estimate, the simulator's truth) are not held: nothing is logged
+    log = loop.ControlLoop(lambda obs: np.zeros(6), bridge, FakeRig(bridge),
+                           loop.tracker_factory(env, goal_angle=np.deg2rad(30)), period_s=0.0).run(2)
+    assert log.arrays()["objects_missed"].size == 0
+
+
 def test_an_estimated_gather_does_not_end_the_run_but_a_tracked_one_does():
     genv = envs.make("bi_gather", image_size=8)
     gbridge = arms.ArmBridge(genv)

@@ -103,6 +103,10 @@ class TrackerConfig:
         if self.max_missed < 0 or self.calibration_frames < 1:
             raise ValueError("max_missed must be ≥ 0 and calibration_frames ≥ 1")
 
+    @property
+    def camera_name(self) -> str:
+        return f"the overhead camera {self.camera!r}"
+
     @classmethod
     def load(cls, path: str | Path) -> "TrackerConfig":
         """From JSON with this class's fields (objects: a list of ObjectMarker's fields); ValueError in one line."""
@@ -240,7 +244,7 @@ class ObjectTracker:
     @classmethod
     def open(cls, config: TrackerConfig, require_objects: bool = True, background: bool = False) -> "ObjectTracker":
         """With background, the camera is read on its own thread (camera.BackgroundCapture), as in a run."""
-        capture = camera_lib.open_capture(config.camera, config.frame_size, background)
+        capture = camera_lib.open_capture(config.camera, config.frame_size, background, config.camera_name)
         try:
             return cls(capture, config, require_objects)
         except BaseException:
@@ -248,7 +252,7 @@ class ObjectTracker:
             raise
 
     def _frame(self) -> np.ndarray:
-        return camera_lib.fresh_frame(self.capture, self.config.frame_size)
+        return camera_lib.fresh_frame(self.capture, self.config.frame_size, self.config.camera_name)
 
     def __call__(self, tcp_task=None, goal_tracker=None) -> np.ndarray:
         seen = self.detect(self._frame())

@@ -43,12 +43,12 @@ def preprocess(frame: np.ndarray, config: CameraConfig = CameraConfig()) -> np.n
     return binary.astype(np.float32) / 255.0
 
 
-def open_capture(source: int | str, frame_size: tuple[int, int], background: bool = False):
+def open_capture(source: int | str, frame_size: tuple[int, int], background: bool = False, name: str | None = None):
     """An OpenCV capture asked for frame_size (width, height) frames, holding only the newest; with
-    background, read on its own thread (BackgroundCapture)."""
+    background, read on its own thread (BackgroundCapture). name: the camera in the error."""
     capture = cv2.VideoCapture(source)
     if not capture.isOpened():
-        raise RuntimeError(f"cannot open camera {source!r}")
+        raise RuntimeError(f"cannot open {name or f'camera {source!r}'}")
     capture.set(cv2.CAP_PROP_FRAME_WIDTH, frame_size[0])
     capture.set(cv2.CAP_PROP_FRAME_HEIGHT, frame_size[1])
     capture.set(cv2.CAP_PROP_BUFFERSIZE, 1)  # the newest frame, not one queued a while ago
@@ -59,25 +59,30 @@ class BackgroundCapture:
     """A capture read continuously on a daemon thread; read() returns the newest frame not yet returned,
     at once when the camera is faster than the caller, so several cameras' waits overlap instead of adding
     up (benchmarks/camera_wait.py). grab() does nothing: the thread already keeps only the newest frame.
-    No frame within timeout_s, or the camera failing, is read() → (False, None), as cv2's capture says it."""
+    No frame within timeout_s, or the camera failing, is read() → (False, None), as cv2's capture says it;
+    `failure` then says which (None while the camera still runs)."""
 
     def __init__(self, capture, timeout_s: float = 1.0):
         self.capture, self.timeout_s = capture, timeout_s
         self._new = threading.Condition()
         self._frame, self._fresh, self._running = None, False, True
+        self.failure: str | None = None
         self._done = self._release_on_exit = False
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self):
         while self._running:
+            failure = "its read failed (unplugged, or taken by another program?)"
             try:
                 ok, frame = self.capture.read()
                 frame = None if frame is None else frame.copy()  # a backend may reuse its buffer for the next
-            except Exception:  # noqa: BLE001 - a failing camera is reported to read() as no frame
-                ok, frame = False, None
+            except Exception as e:  # noqa: BLE001 - a failing camera is reported to read() as no frame
+                ok, frame, failure = False, None, f"its read raised {type(e).__name__}: {e}"
             with self._new:
                 if not ok or frame is None:
+                    if self._running:  # not release()'s doing
+                        self.failure = failure
                     self._running = False
                 else:
                     self._frame, self._fresh = frame, True
@@ -119,16 +124,20 @@ class BackgroundCapture:
                 self._release_on_exit = True
 
 
-def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:
+def fresh_frame(capture, frame_size: tuple[int, int], name: str = "the camera") -> np.ndarray:
     """A frame captured after this call began: the one the driver holds (BUFFERSIZE 1, where the backend
     honours it) is grabbed and dropped first, so at 10 Hz the image is not 100 ms old. RuntimeError for no
-    frame or one of another size (the crop, or the intrinsics, are in frame_size pixels)."""
+    frame (naming the camera, and a BackgroundCapture's reason) or one of another size (the crop, or the
+    intrinsics, are in frame_size pixels)."""
     capture.grab()
     ok, frame = capture.read()
     if not ok or frame is None:
-        raise RuntimeError("the camera gave no frame")
+        if isinstance(capture, BackgroundCapture):
+            why = capture.failure or f"none within {capture.timeout_s:g} s"
+            raise RuntimeError(f"{name} gave no frame: {why}")
+        raise RuntimeError(f"{name} gave no frame")
     if frame.shape[:2] != tuple(frame_size[::-1]):
-        raise RuntimeError(f"the camera gives {frame.shape[1]}×{frame.shape[0]} frames, not "
+        raise RuntimeError(f"{name} gives {frame.shape[1]}×{frame.shape[0]} frames, not "
                            f"{frame_size[0]}×{frame_size[1]}")
     return frame
 
@@ -136,12 +145,13 @@ def fresh_frame(capture, frame_size: tuple[int, int]) -> np.ndarray:
 class TactileCamera:
     """One sensor's USB camera through OpenCV; `read` returns the preprocessed newest frame."""
 
-    def __init__(self, source: int | str = 0, config: CameraConfig = CameraConfig(), background: bool = False):
-        self.config = config
-        self.capture = open_capture(source, FRAME_SIZE, background)
+    def __init__(self, source: int | str = 0, config: CameraConfig = CameraConfig(), background: bool = False,
+                 name: str | None = None):
+        self.config, self.name = config, name or f"camera {source!r}"
+        self.capture = open_capture(source, FRAME_SIZE, background, self.name)
 
     def read(self) -> np.ndarray:
-        return preprocess(fresh_frame(self.capture, FRAME_SIZE), self.config)
+        return preprocess(fresh_frame(self.capture, FRAME_SIZE, self.name), self.config)
 
     def close(self):
         self.capture.release()

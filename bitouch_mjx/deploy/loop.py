@@ -50,6 +50,9 @@ class Log:
     target_world: list = dataclasses.field(default_factory=list)  # (2, 4) the TCP targets sent
     measured_task: list = dataclasses.field(default_factory=list)  # (2, 4) the TCPs after the step
     objects: list = dataclasses.field(default_factory=list)  # (n_obj, 4) the object poses the tracker was given
+    # (n_obj,) steps since each object was last seen, 0 for measured this step; from a tracker that holds poses
+    # (aruco.ObjectTracker's `missed`), else empty
+    objects_missed: list = dataclasses.field(default_factory=list)
     compute_s: list = dataclasses.field(default_factory=list)  # the loop's own work a step, rig calls excluded
     overruns: int = 0  # steps that took longer than the period (the next then waited a whole period)
     metrics: dict = dataclasses.field(default_factory=dict)  # the env's eval metrics on `objects`, at the end
@@ -64,6 +67,7 @@ class Log:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(getattr(self, k), np.float32) for k in
                ("tactile", "proprio", "action", "target_world", "measured_task", "objects", "compute_s")}
+        out["objects_missed"] = np.asarray(self.objects_missed, np.int32)
         out.update(task=np.asarray(self.task), success=np.asarray(self.success), stopped_by=np.asarray(self.stopped_by),
                    overruns=np.asarray(self.overruns))
         out.update({f"metric_{k}": np.asarray(v) for k, v in self.metrics.items()})
@@ -156,6 +160,8 @@ class ControlLoop:
                         self.sleep(wait)
                 tcp = self.bridge.tcp_task(self.rig.poses())
                 objects = np.asarray(self.objects(tcp, tracker))
+                if getattr(self.objects, "missed", None) is not None:
+                    log.objects_missed.append(np.array(self.objects.missed, np.int32))
                 tracker.update(tcp, objects)
                 for name, value in (("tactile", tactile), ("proprio", proprio), ("action", action),
                                     ("target_world", np.asarray(target)), ("measured_task", tcp), ("objects", objects)):
