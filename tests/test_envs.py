@@ -47,9 +47,12 @@ def test_random_rollout_shapes_and_episode_end(task):
     assert state.obs["privileged"].shape == (N,) + env.observation_size["privileged"]
     rng = jax.random.PRNGKey(2)
     ended = np.zeros(N, bool)
+    types = [x.aval for x in jax.tree.leaves(state)]
     for t in range(EPISODE):
         rng, k = jax.random.split(rng)
         state = step(state, jax.random.uniform(k, (N, env.action_size), minval=-1, maxval=1))
+        if t == 0:  # a state of other types (a weak-typed constant in reset's info) compiles the step again
+            assert [x.aval for x in jax.tree.leaves(state)] == types
         assert finite(state.obs) and finite(state.reward), f"non-finite at step {t}"
         ended |= np.asarray(state.done) > 0
         if t < EPISODE - 1:

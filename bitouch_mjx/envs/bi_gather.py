@@ -164,7 +164,7 @@ class BiGather(BiTouchEnv):
         info = dict(t=jnp.zeros((), jnp.int32), gum=gum_points(line[0], line[1], c.gum_points),
                     perturb_step=steps, perturb_count=count, perturb_force=force, perturb_dir=direction,
                     perturb_obj=which,
-                    perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0),
+                    perturbations=jnp.zeros(()), success_step=jnp.full((), -1.0, jnp.float32),
                     gap_prev=gap, gap_start=gap)
         return pose, target, info
 
