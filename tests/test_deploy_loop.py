@@ -467,7 +467,9 @@ def test_run_robot_refuses_a_gan_for_other_images_before_the_arms_connect(reorie
     from bitouch_mjx.deploy import gan
 
     small = gan.GanConfig(image_size=32, downsamplings=3, base_channels=4)
-    gan.save(tmp_path / "gan", gan.init(small, jax.random.PRNGKey(0)).generator_params, small)
+    # the generator's shapes are enough (it is refused before it runs); gan.init compiles for 23 s cold
+    shapes = jax.eval_shape(gan.Generator(small).init, jax.random.PRNGKey(0), jax.ShapeDtypeStruct((1, 32, 32), float))
+    gan.save(tmp_path / "gan", jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes), small)
     argv = ["--policy", str(reorient_npz), "--gan", str(tmp_path / "gan"), "--goal-angle-deg", "40",
             "--arm1", "192.0.2.1"]
     assert run_robot.main(argv) == 2

@@ -531,7 +531,8 @@ def test_table_friction_randomisation_scales_a_sliding_cubes_deceleration():
     v0, n = 0.2, 20
     for scale in (1.0, 2.0):
         model = env._model(dict(info, dynamics={"table_friction": jnp.asarray(scale)}))
-        x = d.replace(qvel=d.qvel.at[dof].set(v0))
+        # committed as the step's output will be (the model is), or the second call compiles again (18 s)
+        x = jax.device_put(d.replace(qvel=d.qvel.at[dof].set(v0)), jax.devices()[0])
         for _ in range(n):
             x = substep(model, x, x.ctrl, 1)
         dv = v0 - float(x.qvel[dof])
