@@ -484,8 +484,8 @@ def test_bi_gather_evaluation_schedules_each_perturbation_count_in_turn():
     env = envs.make("bi_gather", image_size=32)
     assert env.eval_episodes == 30  # 5 tests per count, 1 to 6
     keys = jax.random.split(jax.random.PRNGKey(3), 14)
-    plain = jax.vmap(env.reset)(keys)
-    ev = jax.vmap(env.eval_reset)(keys, jnp.arange(14))
+    # one program: run eagerly, the two resets compiled ~700 small ops for 44 s
+    plain, ev = jax.jit(lambda k: (jax.vmap(env.reset)(k), jax.vmap(env.eval_reset)(k, jnp.arange(14))))(keys)
     np.testing.assert_array_equal(np.asarray(ev.info["perturb_count"]), 1 + np.arange(14) % 6)
     for key in ("perturb_step", "perturb_force", "gap_start"):  # the same episodes otherwise
         np.testing.assert_array_equal(np.asarray(ev.info[key]), np.asarray(plain.info[key]))
