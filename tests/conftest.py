@@ -31,12 +31,14 @@ def pytest_collection_modifyitems(config, items):
         else:
             group = module
         item.add_marker(pytest.mark.xdist_group(group))
-    # The longest groups first, so that no worker starts one near the end while the others sit idle.
-    # bi_gather compiles the largest graphs. Other files keep their order (module fixtures need it).
-    first = {"test_train_tasks.py": 0, "test_envs.py": 1}
+    # The longest groups first (pyproject's --no-loadscope-reorder keeps this order), so that no worker starts
+    # one near the end while the others sit idle: on a cold cache the tiny trainings take 90-230 s each, the
+    # notebooks 190 s, test_ppo 140 s, each task's test_envs group 85-140 s (bi_gather's graphs are the
+    # largest). Other files keep their order, and every file its own (module fixtures need it).
+    first = {"test_train_tasks.py": 0, "test_notebooks.py": 1, "test_envs.py": 2, "test_ppo.py": 3}
 
     def order(item):
-        rank = first.get(item.path.name, 2)
-        return rank, rank < 2 and "bi_gather" not in item.nodeid
+        rank = first.get(item.path.name, len(first))
+        return rank, rank in (0, 2) and "bi_gather" not in item.nodeid
 
     items.sort(key=order)

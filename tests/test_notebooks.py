@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bitouch_mjx import evaluate
 from tiny import TINY_SETTINGS
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
@@ -40,15 +41,15 @@ def test_the_quickstart_notebook_reorients_the_object_with_the_shipped_policy(tm
 
 
 # tests/tiny.py's settings and 512 env steps: the notebook's code path in about a minute and a half. On
-# bi_push, with the env settings and episodes of test_train_tasks' bi_push training, so that the reset and
-# the evaluation are the programs that test compiled (the training step, with brax's host callback, is
-# compiled afresh every run: about 1 min for bi_push's, 2 for the notebook's bi_reorient).
+# bi_push, which test_train_tasks does not train (this is its tiny training: the training step, with brax's
+# host callback, is compiled afresh every run, about 1 min for bi_push's); the evaluate CLI then runs the
+# program the notebook's evaluation compiled.
 TINY = {**dict(s.split("=", 1) for s in TINY_SETTINGS), "num_envs": "8", "num_timesteps": "512"}
 TINY_ENV = {"image_size": "8", "episode_length": "20"}  # episodes end within the run and the evaluation
 EPISODES = 2
 
 
-def test_the_training_notebook_trains_writes_a_checkpoint_and_evaluates_it(tmp_path, monkeypatch):
+def test_the_training_notebook_trains_writes_a_checkpoint_and_evaluates_it(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # the run directory goes under ./runs
     ns = _run("train.ipynb", {"TASK = ": 'TASK = "bi_push"',
                               "SETTINGS = {}": f"SETTINGS = {TINY!r}",
@@ -67,3 +68,13 @@ def test_the_training_notebook_trains_writes_a_checkpoint_and_evaluates_it(tmp_p
     assert ns["results"].num_episodes == EPISODES
     for name in ns["metrics"]:
         assert np.isfinite(ns["results"].metrics[name]).all(), name
+    # the evaluate CLI on the run: the paper's bi_push protocol takes the path types in turn and reports
+    # the error for each
+    out = tmp_path / "eval.json"
+    assert evaluate.main(["--checkpoint", str(ns["LOGDIR"]), "--episodes", str(EPISODES), "--json", str(out)]) == 0
+    assert f"| bi_push | {EPISODES} |" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert set(ns["metrics"]) <= set(data["metrics"])
+    assert data["metrics"]["sinusoidal_path"]["values"] == [0.0, 1.0]
+    assert sorted(data["groups"]["trajectory_error_mm_by_sinusoidal_path"]) == ["0", "1"]
+    assert all(np.isfinite(stats["mean"]) for stats in data["metrics"].values())

@@ -1,5 +1,6 @@
 """A tiny training of each real task runs end to end: train CLI → checkpoint → evaluate CLI, finite metrics.
-bi_gather runs the paper's two-step curriculum: object line, then resumed with the TCP line."""
+bi_gather runs the paper's two-step curriculum: object line, then resumed with the TCP line. bi_push's is the
+training notebook's (tests/test_notebooks.py)."""
 from __future__ import annotations
 
 import json
@@ -35,7 +36,8 @@ def check_evaluation(logdir, task, tmp_path, capsys):
     return data
 
 
-@pytest.mark.parametrize("task", ["bi_push", "bi_reorient", "bi_lift"])
+# bi_push's tiny training is the training notebook's test (tests/test_notebooks.py), with the evaluate CLI
+@pytest.mark.parametrize("task", ["bi_reorient", "bi_lift"])
 def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
     logdir = tmp_path / "run"
     assert tiny_train(logdir, task) == 0
@@ -44,9 +46,6 @@ def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
     assert summary["env_steps"] == 2048 and summary["last_scalars"]["perf/env_steps_per_s"] > 0
     data = check_evaluation(logdir, task, tmp_path, capsys)
     assert data["step"] == 2048
-    if task == "bi_push":  # the paper's protocol: the path types in turn, the error reported for each
-        assert data["metrics"]["sinusoidal_path"]["values"] == [0.0, 1.0]
-        assert sorted(data["groups"]["trajectory_error_mm_by_sinusoidal_path"]) == ["0", "1"]
 
 
 def test_bi_gather_curriculum_object_line_then_tcp_line(tmp_path, capsys):
