@@ -32,8 +32,8 @@ def pytest_collection_modifyitems(config, items):
             group = module
         item.add_marker(pytest.mark.xdist_group(group))
     # The longest groups first (pyproject's --no-loadscope-reorder keeps this order), so that no worker starts
-    # one near the end while the others sit idle: on a cold cache the tiny trainings take 90-230 s each, the
-    # notebooks 190 s, test_ppo 140 s, each task's test_envs group 85-140 s (bi_gather's graphs are the
+    # one near the end while the others sit idle: on a cold cache the tiny trainings take 120-260 s each, the
+    # notebooks 170 s, test_ppo 140 s, each task's test_envs group 80-140 s (bi_gather's graphs are the
     # largest). Other files keep their order, and every file its own (module fixtures need it).
     first = {"test_train_tasks.py": 0, "test_notebooks.py": 1, "test_envs.py": 2, "test_ppo.py": 3}
 
