@@ -132,10 +132,9 @@ def fresh_frame(capture, frame_size: tuple[int, int], name: str = "the camera") 
     capture.grab()
     ok, frame = capture.read()
     if not ok or frame is None:
-        if isinstance(capture, BackgroundCapture):
-            why = capture.failure or f"none within {capture.timeout_s:g} s"
-            raise RuntimeError(f"{name} gave no frame: {why}")
-        raise RuntimeError(f"{name} gave no frame")
+        why = (f": {capture.failure or f'none within {capture.timeout_s:g} s'}"
+               if isinstance(capture, BackgroundCapture) else "")
+        raise RuntimeError(f"{name} gave no frame{why}")
     if frame.shape[:2] != tuple(frame_size[::-1]):
         raise RuntimeError(f"{name} gives {frame.shape[1]}×{frame.shape[0]} frames, not "
                            f"{frame_size[0]}×{frame_size[1]}")
