@@ -146,6 +146,34 @@ def test_physical_parameters_match_reference():
     np.testing.assert_allclose(gap, [0.0, 0.70, 0.0], atol=1e-12)
 
 
+def test_bar_rests_flat_on_the_table_at_10ms_steps_in_mjx():
+    """bi_push's 0.6 kg bar (0.06 m square section) left on the table for 2 s at 10 ms physics steps
+    (bi_reorient's and bi_lift's): a rigid bar would sit flat on its four bottom corners with its centre
+    30 mm above the surface; the soft contact may give under 1 mm. With the table contact's time constant at
+    2 steps (MuJoCo's own floor, 20 ms here) MJX let it sink 4.4 mm onto two contacts (C MuJoCo: 0)."""
+    layout = layouts.LAYOUTS["bi_push"]()
+    (x1, _, _, _), _ = layout.rest_tcp
+    bar = scene.ObjectSpec("bar", size=(0.03, 0.20, 0.03), pos=(x1 + 0.08, 0.0, TABLE_Z + 0.03), mass_kg=0.6)
+    cfg = dataclasses.replace(layout.scene, objects=(bar,), timestep_s=0.01, arm_drive="cartesian")
+    model = scene.build_model(cfg)
+    ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, cfg.arm_drive)
+    mx = mjx.put_model(model)
+    adr = joint_qpos(model, "bar_free")
+
+    def steps(d, _):  # 0.1 s
+        d = sim.physics_steps(mx, d, d.ctrl, 10)
+        return d, d.qpos[adr:adr + 7]
+
+    d, pose = jax.jit(lambda d: jax.lax.scan(steps, d, None, length=20))(
+        mjx.put_data(model, rest_data(model, ctl, layout.rest_tcp)))
+    pose = np.asarray(pose)
+    sink_mm = (TABLE_Z + 0.03 - pose[-5:, 2]) * 1e3  # the last 0.5 s
+    assert np.all(np.abs(sink_mm) < 1.0), sink_mm
+    tilt_deg = np.rad2deg(2 * np.arccos(np.minimum(1.0, np.abs(pose[-5:, 3]))))
+    assert np.all(tilt_deg < 0.2), tilt_deg
+    assert int((np.asarray(d._impl.contact.dist) < 0).sum()) == 4
+
+
 # --------------------------------------------------------------------------------------------------
 # 2. one MJX rollout, shared: NaN check, TCP velocity, workspace clamp
 

@@ -60,7 +60,8 @@ def bi_reorient() -> Layout:
     rest1 = (0.0, -0.10, z, 90 * DEG)
     return Layout(
         # The paper's "more elastic" skin. Undamped, it stays stable (and 2 mm = 1 N) at 10 ms steps,
-        # which halves the physics cost; the damped skins of push and gather chatter there and keep 5 ms.
+        # which halves the physics cost; the damped skins of push and gather chatter there and keep 5 ms
+        # (scene.py).
         SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x", "y", "rz"),
                       workspace_low=lo, workspace_high=hi),

@@ -6,7 +6,8 @@ that stays stable with implicitfast. The stiffest elements are the skin spring o
 ω ≈ 100 rad/s) and the arm's stiff position servos (their damping is integrated implicitly). The undamped
 k = 500 skins of bi_reorient and bi_lift run at 10 ms (10 substeps; ω·dt ≈ 1, the 2 mm = 1 N press holds);
 the heavily damped skins of bi_push and bi_gather (c = 100-120 N s/m) make the stiff skin contact chatter
-at 10 ms (the mean force falls 4 % below k·x), so they keep the 5 ms default (20 substeps).
+at 10 ms (the mean force falls 4 % below k·x), so they keep the 5 ms default (20 substeps), although bi_push's
+bar steers as well at 10 ms since the object-table contact's time constant became 3 steps (_add_pairs).
 """
 from __future__ import annotations
 
@@ -169,12 +170,17 @@ def _add_pairs(spec: mujoco.MjSpec, cfg: SceneConfig):
         for o in objects:
             pair(c, o, cfg.tip_friction, **skin)
     pair(cores[0], cores[1], cfg.tip_friction, **skin)
+    # MuJoCo's default 20 ms time constant, but never under 3 physics steps. At 2 (MuJoCo's own floor) the
+    # contact bounces, and MJX's box-plane contact keeps only the corners within 1 mm of the deepest: bi_push's
+    # 400 mm bar, tipped 0.2° along its length, settles on the two corners of one end, 4.4 mm deep at 10 ms
+    # (8.9 at 14.3 ms), and a push slews it (C MuJoCo holds it flat; docs/results.md). At 5 ms: unchanged.
+    rigid = dict(solref=[max(0.02, 3 * cfg.timestep_s), 1.0])
     if not cfg.fixed_objects:
         for o in objects:
-            pair(o, "table_surface", cfg.table_friction)
+            pair(o, "table_surface", cfg.table_friction, **rigid)
     for i, a in enumerate(objects):
         for b in objects[i + 1:]:
-            pair(a, b, cfg.object_friction)
+            pair(a, b, cfg.object_friction, **rigid)
 
 
 def build_model(cfg: SceneConfig) -> mujoco.MjModel:
