@@ -113,7 +113,7 @@ def test_scene_compiles_in_mujoco_and_mjx(name):
         mu = model.pair_friction[p, 0]
         if pair & {"arm1/core_geom", "arm2/core_geom"}:
             assert mu == pytest.approx(0.65)  # tip-object (REFERENCE §3)
-        elif "table_surface" in pair:
+        elif pair & {"table_surface", "table"}:
             assert mu == pytest.approx(0.065)  # object-table
     mx = mjx.put_model(model)
     assert mx.nq == model.nq and mx.nu == model.nu
@@ -146,22 +146,25 @@ def test_physical_parameters_match_reference():
     np.testing.assert_allclose(gap, [0.0, 0.70, 0.0], atol=1e-12)
 
 
-def test_bar_rests_flat_on_the_table_at_10ms_steps_in_mjx():
+@pytest.mark.parametrize("table_contact,dt", [("plane", 0.01), ("box", 1 / 70)])
+def test_bar_rests_flat_on_the_table_at_long_steps_in_mjx(table_contact, dt):
     """bi_push's 0.6 kg bar (0.06 m square section) left on the table for 2 s at 10 ms physics steps
-    (bi_reorient's and bi_lift's): a rigid bar would sit flat on its four bottom corners with its centre
-    30 mm above the surface; the soft contact may give under 1 mm. With the table contact's time constant at
-    2 steps (MuJoCo's own floor, 20 ms here) MJX let it sink 4.4 mm onto two contacts (C MuJoCo: 0)."""
+    (bi_reorient's and bi_lift's), or 14.3 ms on the table box: a rigid bar would sit flat on its four bottom
+    corners with its centre 30 mm above the surface; the soft contact may give under 1 mm. With the table
+    contact's time constant at 2 steps (MuJoCo's own floor, 20 ms at 10 ms) MJX let it sink 4.4 mm onto two
+    contacts of the plane (C MuJoCo: 0)."""
     layout = layouts.LAYOUTS["bi_push"]()
     (x1, _, _, _), _ = layout.rest_tcp
     bar = scene.ObjectSpec("bar", size=(0.03, 0.20, 0.03), pos=(x1 + 0.08, 0.0, TABLE_Z + 0.03), mass_kg=0.6)
-    cfg = dataclasses.replace(layout.scene, objects=(bar,), timestep_s=0.01, arm_drive="cartesian")
+    cfg = dataclasses.replace(layout.scene, objects=(bar,), timestep_s=dt, arm_drive="cartesian",
+                              table_contact=table_contact)
     model = scene.build_model(cfg)
     ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, cfg.arm_drive)
     mx = mjx.put_model(model)
     adr = joint_qpos(model, "bar_free")
 
     def steps(d, _):  # 0.1 s
-        d = sim.physics_steps(mx, d, d.ctrl, 10)
+        d = sim.physics_steps(mx, d, d.ctrl, round(0.1 / dt))
         return d, d.qpos[adr:adr + 7]
 
     d, pose = jax.jit(lambda d: jax.lax.scan(steps, d, None, length=20))(

@@ -45,6 +45,7 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         skin_damping_nspm=lay.scene.skin_damping_nspm,
         arm_armature_kgm2=lay.scene.arm_armature_kgm2,
         arm_drive=lay.scene.arm_drive,  # servo | cartesian (models/scene.py)
+        table_contact=lay.scene.table_contact,  # plane | box: what objects touch on the table (models/scene.py)
         tip_friction=lay.scene.tip_friction,
         table_friction=lay.scene.table_friction,
         solver_iterations=lay.scene.iterations,
@@ -122,7 +123,7 @@ class BiTouchEnv(Env):
         scene_cfg = dataclasses.replace(
             lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
             skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
-            arm_armature_kgm2=config.arm_armature_kgm2, arm_drive=config.arm_drive,
+            arm_armature_kgm2=config.arm_armature_kgm2, arm_drive=config.arm_drive, table_contact=config.table_contact,
             tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
             iterations=config.solver_iterations, ls_iterations=config.solver_ls_iterations,
             impratio=config.impratio, objects=tuple(self.scene_objects()))
@@ -154,7 +155,7 @@ class BiTouchEnv(Env):
         self._core_joints = np.array([m.joint(f"{a}/core_{ax}").id for a in scene.ARMS for ax in "xyz"], int)
         self._core_qpos = m.jnt_qposadr[self._core_joints].reshape(len(scene.ARMS), 3)
         cores = {m.geom(f"{a}/core_geom").id for a in scene.ARMS}
-        table = m.geom("table_surface").id
+        table = m.geom(scene.TABLE_GEOMS[config.table_contact]).id
         pairs = list(zip(m.pair_geom1, m.pair_geom2))
         self._tip_pairs = np.array([i for i, p in enumerate(pairs) if cores & set(p)], int)
         self._table_pairs = np.array([i for i, p in enumerate(pairs) if table in p], int)

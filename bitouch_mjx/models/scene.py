@@ -7,7 +7,8 @@ that stays stable with implicitfast. The stiffest elements are the skin spring o
 k = 500 skins of bi_reorient and bi_lift run at 10 ms (10 substeps; ω·dt ≈ 1, the 2 mm = 1 N press holds);
 the heavily damped skins of bi_push and bi_gather (c = 100-120 N s/m) make the stiff skin contact chatter
 at 10 ms (the mean force falls 4 % below k·x), so they keep the 5 ms default (20 substeps), although bi_push's
-bar steers as well at 10 ms since the object-table contact's time constant became 3 steps (_add_pairs).
+bar steers as well at 10 ms since the object-table contact's time constant became 3 steps (_add_pairs), and
+at 14.3 ms on the table box (SceneConfig.table_contact).
 """
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ import numpy as np
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "mjcf"
 ARMS = ("arm1", "arm2")
 ARM_DRIVES = ("servo", "cartesian")
+TABLE_GEOMS = {"plane": "table_surface", "box": "table"}  # SceneConfig.table_contact: the geom objects touch
+TABLE_CONTACTS = tuple(TABLE_GEOMS)
 # The joints (and their servos) that move each arm's flange, per drive.
 DRIVE_JOINTS = {"servo": ("j1", "j2", "j3", "j3w", "j4"), "cartesian": ("x", "y", "z", "yaw")}
 
@@ -67,6 +70,11 @@ class SceneConfig:
     # mocap-driven mount would drop the arm dofs altogether but cannot carry a gripped object: friction
     # sees a mocap body as at rest (benchmarks/kinematic_drive.py).
     arm_drive: str = "servo"
+    # What objects touch on the table: "plane", its surface as a plane (plane-box, the cheapest contact), or
+    # "box", the table top itself (box-box). MJX's plane-box contact keeps only the corners within 1 mm of the
+    # deepest, so a long box tipped more than that end to end loses the far corners (_add_pairs); box-box clips
+    # faces and keeps all four: bi_push steers at 14.3 ms steps with it (docs/results.md).
+    table_contact: str = "plane"
     objects: tuple = ()
     fixed_objects: bool = False  # objects welded to the world (tests: pressing into a fixed box)
 
@@ -104,7 +112,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     wb.add_light(pos=[0, 0, 1.5], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.05], material="floor",
                 contype=0, conaffinity=0)
-    # The table top is a box for looks; contacts use a plane at its surface (plane-box is cheap in MJX).
+    # The table top is a box; objects touch it, or a plane at its surface (table_contact).
     lx, ly = cfg.table_size_m
     h = cfg.table_height_m
     wb.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[lx / 2, ly / 2, 0.01], pos=[0, 0, h - 0.01],
@@ -113,6 +121,8 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
                 pos=[0, 0, h], contype=0, conaffinity=0, group=3, material="table")
     if cfg.arm_drive not in ARM_DRIVES:
         raise ValueError(f"unknown arm_drive {cfg.arm_drive!r}; choose from {', '.join(ARM_DRIVES)}")
+    if cfg.table_contact not in TABLE_CONTACTS:
+        raise ValueError(f"unknown table_contact {cfg.table_contact!r}; choose from {', '.join(TABLE_CONTACTS)}")
     for arm in ARMS:
         pos, yaw = arm_base_pose(arm, cfg.base_spacing_m)
         quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
@@ -177,7 +187,7 @@ def _add_pairs(spec: mujoco.MjSpec, cfg: SceneConfig):
     rigid = dict(solref=[max(0.02, 3 * cfg.timestep_s), 1.0])
     if not cfg.fixed_objects:
         for o in objects:
-            pair(o, "table_surface", cfg.table_friction, **rigid)
+            pair(o, TABLE_GEOMS[cfg.table_contact], cfg.table_friction, **rigid)
     for i, a in enumerate(objects):
         for b in objects[i + 1:]:
             pair(a, b, cfg.object_friction, **rigid)
