@@ -22,7 +22,6 @@ ASSETS = Path(__file__).resolve().parents[2] / "assets" / "mjcf"
 ARMS = ("arm1", "arm2")
 ARM_DRIVES = ("servo", "cartesian")
 TABLE_GEOMS = {"plane": "table_surface", "box": "table"}  # SceneConfig.table_contact: the geom objects touch
-TABLE_CONTACTS = tuple(TABLE_GEOMS)
 # The joints (and their servos) that move each arm's flange, per drive.
 DRIVE_JOINTS = {"servo": ("j1", "j2", "j3", "j3w", "j4"), "cartesian": ("x", "y", "z", "yaw")}
 
@@ -121,8 +120,8 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
                 pos=[0, 0, h], contype=0, conaffinity=0, group=3, material="table")
     if cfg.arm_drive not in ARM_DRIVES:
         raise ValueError(f"unknown arm_drive {cfg.arm_drive!r}; choose from {', '.join(ARM_DRIVES)}")
-    if cfg.table_contact not in TABLE_CONTACTS:
-        raise ValueError(f"unknown table_contact {cfg.table_contact!r}; choose from {', '.join(TABLE_CONTACTS)}")
+    if cfg.table_contact not in TABLE_GEOMS:
+        raise ValueError(f"unknown table_contact {cfg.table_contact!r}; choose from {', '.join(TABLE_GEOMS)}")
     for arm in ARMS:
         pos, yaw = arm_base_pose(arm, cfg.base_spacing_m)
         quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
