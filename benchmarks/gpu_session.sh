@@ -3,6 +3,7 @@
 # next training starts at once); then what is small enough to come back is packed as $OUT/runs.tgz.
 #   BUDGET_S=570 bash benchmarks/gpu_session.sh 'NAME TASK MINUTES EPISODES [train flags...]' ...
 # EPISODES 0: no evaluation (e.g. a curriculum's first stage). Flags with --resume continue run NAME.
+# MEM_FRACTION (default 0.8): the share of GPU memory XLA takes for a training.
 # EVAL_FLAGS_<NAME>, if set, is added to that run's evaluate command (e.g. "--nominal").
 # Everything is fitted into BUDGET_S seconds (a device call's limit is 600): a training gets at most what is
 # left less a reserve for its evaluation and the packing; a hard timeout backs each step up.
@@ -23,7 +24,7 @@ for spec in "$@"; do
   minutes=$(python -c "print(round(min($minutes, ($left - 40) / 60), 2))")
   echo "== $(date +%T) t=${SECONDS}s train $name $task ${minutes}min $flags" | tee -a "$out/session.log"
   # shellcheck disable=SC2086
-  XLA_PYTHON_CLIENT_MEM_FRACTION=0.8 timeout "$left" python -m bitouch_mjx.train --task "$task" --preset full \
+  XLA_PYTHON_CLIENT_MEM_FRACTION=${MEM_FRACTION:-0.8} timeout "$left" python -m bitouch_mjx.train --task "$task" --preset full \
     --max-minutes "$minutes" --logdir "$run" --no-progress $flags >> "$out/$name.log" 2>&1
   rc=$?
   echo "== $(date +%T) t=${SECONDS}s trained $name rc=$rc" | tee -a "$out/session.log"

@@ -66,6 +66,7 @@ def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path
 @pytest.mark.parametrize("setting,message", [
     ("arm_drive=mocap", "unknown arm_drive 'mocap'"),
     ("table_contact=mesh", "unknown table_contact 'mesh'"),
+    ("object_contact_steps=0", "object_contact_steps must be > 0"),
     ("impl=mjc", "unknown impl 'mjc'"),
     ("impl=warp", "impl=warp needs warp_naconmax > 0"),
     ("randomise.tip_friction=1.2,0.8", "randomise.tip_friction must be (low, high) with 0 < low <= high"),

@@ -146,6 +146,23 @@ def test_physical_parameters_match_reference():
     np.testing.assert_allclose(gap, [0.0, 0.70, 0.0], atol=1e-12)
 
 
+@pytest.mark.parametrize("task,steps", [("bi_push", 3), ("bi_gather", 3), ("bi_reorient", 2), ("bi_lift", 2)])
+def test_object_contacts_time_constant_is_20ms_or_the_tasks_step_floor(task, steps):
+    """The object-table and object-object pairs: 20 ms at 5 ms steps for every task; at 14.3 ms, 3 steps
+    (42.9 ms) for bi_push's bar and bi_gather's cubes, 2 (28.6 ms, MuJoCo's own floor) for the 50 g objects."""
+    lay = layouts.LAYOUTS[task]()
+    cubes = tuple(scene.ObjectSpec(f"o{i}", size=(0.02, 0.02, 0.02), pos=(0.1 * i, 0.0, TABLE_Z + 0.02),
+                                   mass_kg=0.05) for i in range(2))
+    for dt, tau in [(0.005, 0.02), (1 / 70, steps / 70)]:
+        model = scene.build_model(dataclasses.replace(lay.scene, objects=cubes, timestep_s=dt))
+        names = [{model.geom(model.pair_geom1[i]).name, model.geom(model.pair_geom2[i]).name}
+                 for i in range(model.npair)]
+        rigid = [i for i, pair in enumerate(names) if scene.TABLE_GEOMS[lay.scene.table_contact] in pair
+                 or pair == {"o0_geom", "o1_geom"}]
+        assert len(rigid) == 3
+        np.testing.assert_allclose(model.pair_solref[rigid, 0], tau, rtol=1e-6)
+
+
 @pytest.mark.parametrize("table_contact,dt", [("plane", 0.01), ("box", 1 / 70)])
 def test_bar_rests_flat_on_the_table_at_long_steps_in_mjx(table_contact, dt):
     """bi_push's 0.6 kg bar (0.06 m square section) left on the table for 2 s at 10 ms physics steps

@@ -46,6 +46,7 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         arm_armature_kgm2=lay.scene.arm_armature_kgm2,
         arm_drive=lay.scene.arm_drive,  # servo | cartesian (models/scene.py)
         table_contact=lay.scene.table_contact,  # plane | box: what objects touch on the table (models/scene.py)
+        object_contact_steps=lay.scene.object_contact_steps,  # object-table time constant floor (models/scene.py)
         tip_friction=lay.scene.tip_friction,
         table_friction=lay.scene.table_friction,
         solver_iterations=lay.scene.iterations,
@@ -124,6 +125,7 @@ class BiTouchEnv(Env):
             lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
             skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
             arm_armature_kgm2=config.arm_armature_kgm2, arm_drive=config.arm_drive, table_contact=config.table_contact,
+            object_contact_steps=config.object_contact_steps,
             tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
             iterations=config.solver_iterations, ls_iterations=config.solver_ls_iterations,
             impratio=config.impratio, objects=tuple(self.scene_objects()))

@@ -46,7 +46,8 @@ def bi_push() -> Layout:
     lo1, hi1 = (-0.28, -0.20, z, -30 * DEG), (0.12, -0.06, z, 30 * DEG)
     lo2, hi2 = (-0.28, 0.06, z, -30 * DEG), (0.12, 0.20, z, 30 * DEG)
     return Layout(
-        SceneConfig(base_spacing_m=0.80, skin_stiffness_npm=50.0, skin_damping_nspm=120.0),
+        SceneConfig(base_spacing_m=0.80, skin_stiffness_npm=50.0, skin_damping_nspm=120.0,
+                    object_contact_steps=3.0),
         ControlConfig(max_speed_mps=0.010, max_yaw_rate_radps=5 * DEG, action_axes=("x", "rz"),
                       workspace_low=(lo1, lo2), workspace_high=(hi1, hi2)),
         ((-0.26, -0.12, z, 0.0), (-0.26, 0.12, z, 0.0)), task_origin=(0.05, 0.0))
@@ -76,7 +77,7 @@ def bi_gather() -> Layout:
     lo, hi = _box((-0.24, -0.14, z, -30 * DEG), (0.24, 0.02, z, 30 * DEG))
     rest1 = (-0.20, -0.05, z, 0.0)
     return Layout(
-        SceneConfig(skin_stiffness_npm=45.0, skin_damping_nspm=100.0),
+        SceneConfig(skin_stiffness_npm=45.0, skin_damping_nspm=100.0, object_contact_steps=3.0),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x", "rz"),
                       workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))

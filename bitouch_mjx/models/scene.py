@@ -7,8 +7,8 @@ that stays stable with implicitfast. The stiffest elements are the skin spring o
 k = 500 skins of bi_reorient and bi_lift run at 10 ms (10 substeps; ω·dt ≈ 1, the 2 mm = 1 N press holds);
 the heavily damped skins of bi_push and bi_gather (c = 100-120 N s/m) make the stiff skin contact chatter
 at 10 ms (the mean force falls 4 % below k·x), so they keep the 5 ms default (20 substeps), although bi_push's
-bar steers as well at 10 ms since the object-table contact's time constant became 3 steps (_add_pairs), and
-at 14.3 ms on the table box (SceneConfig.table_contact).
+bar steers as well at 10 ms with the object-table contact's time constant at 3 steps
+(SceneConfig.object_contact_steps), and at 14.3 ms on the table box (SceneConfig.table_contact).
 """
 from __future__ import annotations
 
@@ -74,6 +74,13 @@ class SceneConfig:
     # deepest, so a long box tipped more than that end to end loses the far corners (_add_pairs); box-box clips
     # faces and keeps all four: bi_push steers at 14.3 ms steps with it (docs/results.md).
     table_contact: str = "plane"
+    # The object-table and object-object contacts' time constant: MuJoCo's default 20 ms, but never under
+    # this many physics steps (2 is MuJoCo's own floor). At 2 the contact bounces at 10 ms steps and MJX's
+    # plane-box contact keeps only the corners within 1 mm of the deepest: bi_push's 400 mm bar, tipped 0.2°
+    # along its length, settles on the two corners of one end, 4.4 mm deep (8.9 at 14.3 ms), and a push slews
+    # it (C MuJoCo holds it flat). 3 mends that (bi_push, bi_gather). The 50 g objects of bi_reorient and
+    # bi_lift keep 2: they never sank, and at 3 random squeezes at 14.3 ms threw 7 of 2,048 (docs/results.md).
+    object_contact_steps: float = 2.0
     objects: tuple = ()
     fixed_objects: bool = False  # objects welded to the world (tests: pressing into a fixed box)
 
@@ -122,6 +129,8 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
         raise ValueError(f"unknown arm_drive {cfg.arm_drive!r}; choose from {', '.join(ARM_DRIVES)}")
     if cfg.table_contact not in TABLE_GEOMS:
         raise ValueError(f"unknown table_contact {cfg.table_contact!r}; choose from {', '.join(TABLE_GEOMS)}")
+    if not cfg.object_contact_steps > 0:
+        raise ValueError(f"object_contact_steps must be > 0 (physics steps), got {cfg.object_contact_steps}")
     for arm in ARMS:
         pos, yaw = arm_base_pose(arm, cfg.base_spacing_m)
         quat = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
@@ -179,11 +188,7 @@ def _add_pairs(spec: mujoco.MjSpec, cfg: SceneConfig):
         for o in objects:
             pair(c, o, cfg.tip_friction, **skin)
     pair(cores[0], cores[1], cfg.tip_friction, **skin)
-    # MuJoCo's default 20 ms time constant, but never under 3 physics steps. At 2 (MuJoCo's own floor) the
-    # contact bounces, and MJX's box-plane contact keeps only the corners within 1 mm of the deepest: bi_push's
-    # 400 mm bar, tipped 0.2° along its length, settles on the two corners of one end, 4.4 mm deep at 10 ms
-    # (8.9 at 14.3 ms), and a push slews it (C MuJoCo holds it flat; docs/results.md). At 5 ms: unchanged.
-    rigid = dict(solref=[max(0.02, 3 * cfg.timestep_s), 1.0])
+    rigid = dict(solref=[max(0.02, cfg.object_contact_steps * cfg.timestep_s), 1.0])
     if not cfg.fixed_objects:
         for o in objects:
             pair(o, TABLE_GEOMS[cfg.table_contact], cfg.table_friction, **rigid)
