@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -32,6 +33,9 @@ def check_evaluation(logdir, task, tmp_path, capsys):
     assert set(names) <= set(data["metrics"]), (names, list(data["metrics"]))
     for name, stats in data["metrics"].items():
         assert np.isfinite(stats["mean"]) and np.isfinite(stats["std"]), name
+    assert data["metrics"]["unstable"]["mean"] == 0  # no world went non-finite or past max_qvel
+    leaves = jax.tree.leaves(checkpoint.load(logdir).params)
+    assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves)  # what training left is finite
     assert all(0 < n <= EPISODE for n in data["episode_length"]["values"])
     return data
 
