@@ -24,6 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bitouch_mjx.envs import base as env_base  # noqa: E402
 from bitouch_mjx.ppo import cli  # noqa: E402
 
 
@@ -36,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=cli.positive_int, default=2)
     p.add_argument("--compare-steps", type=int, default=5, help="env steps of the jax/warp agreement check (0: skip)")
     p.add_argument("--compare-envs", type=cli.positive_int, default=8)
-    p.add_argument("--contacts-per-world", type=cli.positive_int, default=8,
+    p.add_argument("--contacts-per-world", type=cli.positive_int, default=env_base.WARP_CONTACTS_PER_WORLD,
                    help="warp_naconmax = this x worlds unless --set warp_naconmax=...")
     p.add_argument("--images", choices=("off", "on"), default="off", help="tactile images (default off)")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",

@@ -68,7 +68,7 @@ def test_train_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path
     ("table_contact=mesh", "unknown table_contact 'mesh'"),
     ("object_contact_steps=0", "object_contact_steps must be > 0"),
     ("impl=mjc", "unknown impl 'mjc'"),
-    ("impl=warp", "impl=warp needs warp_naconmax > 0"),
+    ("warp_contacts_per_world=0", "warp_contacts_per_world positive"),
     ("randomise.tip_friction=1.2,0.8", "randomise.tip_friction must be (low, high) with 0 < low <= high"),
     ("randomise.image_noise=-0.1", "randomise.image_noise must not be negative"),
 ])
@@ -77,6 +77,15 @@ def test_train_rejects_an_unknown_drive_or_physics_impl_before_writing(setting, 
     code, err = _run_in_process(train.main, ["--task", "bi_lift", "--logdir", str(tmp_path / "run"),
                                              "--set", setting], capsys)
     assert code == 2 and message in err
+    _assert_one_line(err)
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_on_warp_without_warp_lang_says_how_to_install_it(monkeypatch, capsys, tmp_path):
+    monkeypatch.setitem(sys.modules, "warp", None)  # `import warp` now raises ImportError
+    code, err = _run_in_process(train.main, ["--task", "bi_lift", "--logdir", str(tmp_path / "run"),
+                                             "--set", "impl=warp"], capsys)
+    assert code == 2 and "impl=warp needs warp-lang: pip install" in err
     _assert_one_line(err)
     assert not (tmp_path / "run").exists()
 

@@ -768,6 +768,13 @@ def test_warp_env_silences_iteration_cap_warnings_but_not_buffer_overflows():
     assert mask & int(O.NARROWPHASE) and mask & int(O.NEFC)  # contacts or constraint rows dropped: still said
 
 
+def test_warp_env_built_without_a_contact_buffer_says_how_to_size_it_at_reset():
+    pytest.importorskip("warp")
+    env = envs.make("bi_lift", impl="warp", tactile_enabled=False)  # train/evaluate/bench size it
+    with pytest.raises(ValueError, match="warp_contacts_per_world x its worlds"):
+        env.reset(jax.random.PRNGKey(0))
+
+
 def _move_object(env, d, xyz, yaw):
     adr = int(env._obj_qpos[0])
     q = d.qpos.at[adr:adr + 3].set(jnp.asarray(xyz) + jnp.asarray(env._origin))

@@ -168,6 +168,15 @@ def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
     assert train["warp_naconmax"] == 64  # the training run's overrides are not modified
 
 
+def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
+    # What train, evaluate and bench do with `--set impl=warp` alone: 16 per world by default, or as set.
+    assert driver.warp_contacts_for({"impl": "warp"}, 8, 20)["warp_naconmax"] == 16 * 20
+    got = driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 5, "warp_naconmax": 0}, 8, 3)
+    assert got["warp_naconmax"] == 15
+    with pytest.raises(driver.ConfigError, match="warp_contacts_per_world must be positive"):
+        driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)
+
+
 def test_every_tasks_full_preset_is_a_valid_brax_config():
     # Playground's ratio for every task, as docs/results.md states it: 81,920 env steps and 256 gradient
     # steps per update

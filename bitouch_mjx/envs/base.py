@@ -26,6 +26,10 @@ from bitouch_mjx.models.controller import TcpController
 from bitouch_mjx.models.sim import physics_steps
 
 
+# Twice bi_gather's mean under random commands (8 per world on 8,192 envs): an overflow drops contacts.
+WARP_CONTACTS_PER_WORLD = 16
+
+
 def common_config(task: str) -> ml_collections.ConfigDict:
     """Keys every task has; the task's default_config() adds its own and its reward scales."""
     lay = layouts.LAYOUTS[task]()
@@ -58,9 +62,11 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         # A world whose speeds exceed this (m/s or rad/s) or turn non-finite is reset and counted.
         max_qvel=50.0,
         # Physics implementation: "jax" (MJX) or "warp" (MuJoCo Warp through MJX; needs warp-lang). Warp
-        # keeps one contact buffer for all worlds: warp_naconmax must cover num_envs x contacts per world
-        # (bi_reorient peaks at 6 under random commands), warp_njmax is constraint rows per world.
+        # keeps one contact buffer for all worlds of a batch: warp_naconmax, its size, is set by train,
+        # evaluate and bench to warp_contacts_per_world x the batch's worlds when left 0 (random commands
+        # use 5 per world in bi_reorient, 8 in bi_gather on 8,192 envs); warp_njmax is constraint rows per world.
         impl="jax",
+        warp_contacts_per_world=WARP_CONTACTS_PER_WORLD,
         warp_naconmax=0,
         warp_njmax=64,
         # Randomisation for sim-to-real, all off by default. Dynamics: each episode scales these by a factor
@@ -139,9 +145,14 @@ class BiTouchEnv(Env):
         self.mj_model = scene.build_model(scene_cfg)
         if config.impl not in ("jax", "warp"):
             raise ValueError(f"unknown impl {config.impl!r}; choose from jax, warp")
-        if config.impl == "warp" and config.warp_naconmax <= 0:
-            raise ValueError("impl=warp needs warp_naconmax > 0 (contacts across all worlds, e.g. 8 x num_envs)")
+        if config.warp_naconmax < 0 or config.warp_contacts_per_world <= 0:
+            raise ValueError("warp_naconmax must be >= 0 and warp_contacts_per_world positive")
         self._warp = config.impl == "warp"
+        if self._warp:
+            try:
+                import warp  # noqa: F401  (MJX's own check raises a RuntimeError deep in put_model)
+            except ImportError:
+                raise ValueError("impl=warp needs warp-lang: pip install -e '.[warp]' (or --set impl=jax)") from None
         self.mjx_model = mjx.put_model(self.mj_model, impl=config.impl)
         if self._warp:
             self.mjx_model = _quiet_iteration_caps(self.mjx_model)
@@ -211,6 +222,9 @@ class BiTouchEnv(Env):
             obj = dataclasses.replace(obj, mass=obj.mass * dyn["object_mass"])  # kept in dyn for the critic
         poses, target, task_info = self.reset_task(k_task, obj, **task_kwargs)
         model = self._model(dict(object=obj, dynamics=dyn))
+        if self._warp and self.config.warp_naconmax <= 0:
+            raise ValueError("impl=warp needs warp_naconmax > 0, the contact buffer of all worlds of a batch: "
+                             "warp_contacts_per_world x its worlds (train, evaluate and bench set it)")
         data = (mjx.make_data(self.mj_model, impl="warp", naconmax=self.config.warp_naconmax,
                               njmax=self.config.warp_njmax) if self._warp else mjx.make_data(self.mj_model))
         # A task's start pose must lie in the workspace box (every point of which the tests check is

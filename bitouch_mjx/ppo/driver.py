@@ -34,6 +34,7 @@ from brax.envs.base import Env, State, Wrapper
 from brax.training.agents.ppo import train as brax_ppo
 
 from bitouch_mjx import envs
+from bitouch_mjx.envs import base as env_base
 from bitouch_mjx.envs.wrappers import wrap_for_training
 from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, evaluation, networks, registry
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
@@ -229,13 +230,20 @@ def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
 
 
 def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds: int) -> dict[str, Any]:
-    """The overrides with warp_naconmax rescaled from `from_worlds` worlds to `to_worlds` (unchanged
-    unless impl=warp): MuJoCo Warp keeps one contact buffer for all worlds of a batch, so an evaluation over
-    more episodes than the training batch had worlds would otherwise drop contacts."""
+    """The overrides with warp_naconmax sized for a batch of `to_worlds` worlds (unchanged unless
+    impl=warp): MuJoCo Warp keeps one contact buffer for all worlds of a batch. A warp_naconmax given for
+    `from_worlds` worlds keeps its contacts per world (an evaluation over more episodes than the training
+    batch had worlds would otherwise drop contacts); 0 means warp_contacts_per_world per world."""
     out = dict(overrides)
-    if out.get("impl") == "warp" and int(out.get("warp_naconmax", 0)) > 0:
+    if out.get("impl") != "warp":
+        return out
+    if int(out.get("warp_naconmax", 0)) > 0:
         per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
-        out["warp_naconmax"] = per_world * max(int(to_worlds), 1)
+    else:
+        per_world = int(out.get("warp_contacts_per_world", env_base.WARP_CONTACTS_PER_WORLD))
+        if per_world <= 0:
+            raise ConfigError(f"warp_contacts_per_world must be positive, got {per_world}")
+    out["warp_naconmax"] = per_world * max(int(to_worlds), 1)
     return out
 
 
@@ -315,8 +323,10 @@ def train(task: str,
     """
     ppo_cfg, overrides, env_config, restored = prepare_run(task, ppo_config, env_overrides, restore_from, env)
     env_given = env is not None
+    ndev = devices_to_use(ppo_cfg)
+    worlds = int(ppo_cfg.num_envs) // ndev
     if not env_given:
-        env = _make_env(task, overrides)
+        env = _make_env(task, warp_contacts_for(overrides, worlds, worlds))
     final_metrics = eval_metric_names(env)
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
     env_metrics = tuple(reset_shape.metrics.keys()) + (NONFINITE_METRIC,)
@@ -333,7 +343,6 @@ def train(task: str,
             raise ConfigError(str(e)) from None
         logdir.mkdir(parents=True, exist_ok=True)
 
-    ndev = devices_to_use(ppo_cfg)
     step_offset = restored.step if restored is not None else 0
     obs_shapes = reset_shape.obs
     observation_size = networks.agent_observation_size({k: v.shape for k, v in obs_shapes.items()})
