@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bitouch_mjx.envs import base as env_base
 from bitouch_mjx.models import mg400
 
 DOBOT_ORIGIN_HEIGHT_M = mg400.J2_HEIGHT_M  # Dobot's Cartesian z = 0 sits this far above the mounting plate
@@ -41,10 +42,8 @@ def flange_to_dobot(flange) -> np.ndarray:
 
 
 def arm_features(tcp_task) -> jnp.ndarray:
-    """The arms' part of `proprio`: per arm x, y, z, cos yaw, sin yaw of the TCP in the task frame, as the
-    env's `_obs` builds it from the simulated TCPs."""
-    yaw = tcp_task[:, 3]
-    return jnp.concatenate([tcp_task[:, :3], jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]], -1).reshape(-1)
+    """The arms' part of `proprio` from the TCPs in the task frame, as the env's `_obs` builds it."""
+    return env_base.pose_features(jnp.asarray(tcp_task)).reshape(-1)
 
 
 class ArmBridge:

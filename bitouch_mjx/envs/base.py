@@ -90,6 +90,13 @@ class ObjectParams:
     mass: jax.Array  # (n_obj,) kg
 
 
+def pose_features(poses) -> jnp.ndarray:
+    """(n, 4+) x, y, z, yaw rows → (n, 5) x, y, z, cos yaw, sin yaw: how TCPs and objects enter observations
+    (and the deploy loop's `proprio`), continuous across the yaw wrap."""
+    yaw = poses[:, 3]
+    return jnp.concatenate([poses[:, :3], jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]], -1)
+
+
 def box_inertia(size, mass):
     """(n_obj, 3) principal inertia (kg m²) of solid boxes from half-sizes (n_obj, 3) and masses (n_obj,): every
     task's objects are boxes (a sphere's or capsule's half-sizes would give a wrong, singular inertia)."""
@@ -365,12 +372,8 @@ class BiTouchEnv(Env):
         return self._renderer(data, rng=rng, geom_size=info["object"].size)
 
     def _obs(self, data, info, tcp):
-        yaw = tcp[:, 3]
-        arms = jnp.concatenate([tcp[:, :3], jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]], -1).reshape(-1)
-        proprio = jnp.concatenate([arms, self.goal_obs(info)]).astype(jnp.float32)
-        objs = self.object_poses(data)
-        oyaw = objs[:, 3]
-        obj_feats = jnp.concatenate([objs[:, :3], jnp.cos(oyaw)[:, None], jnp.sin(oyaw)[:, None]], -1)
+        proprio = jnp.concatenate([pose_features(tcp).reshape(-1), self.goal_obs(info)]).astype(jnp.float32)
+        obj_feats = pose_features(self.object_poses(data))
         stiffness = self.config.skin_stiffness_npm * info["dynamics"].get("skin_stiffness", 1.0)  # the episode's
         force = self.core_deflection(data) * stiffness  # N, spring force per axis
         # The critic also sees the episode's randomised scales (asymmetric actor-critic for domain
