@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # MuJoCo Warp for the GPU machine: warp-lang's wheel (150 MB) is over the 64 MiB a device call carries, so
 # it travels as two parts under build/ (git-ignored), carried by two calls. Less the CPU kernel compiler,
-# examples and tests, xz -9e: 79 MB. Run here (needs pip's index); the device unpacks the parts with
-#   cat build/warp0/*.part00 build/warp1/*.part01 | xz -dc | tar -x -C .warp_site --no-same-owner
+# examples and tests, xz -9e: 79 MB. Run here (needs pip's index); on the device
+# `. benchmarks/warp_site.sh` unpacks the parts and puts Warp on PYTHONPATH.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 version=${WARP_VERSION:-1.18.0}  # what mujoco-mjx 3.17 pins
