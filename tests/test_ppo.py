@@ -178,14 +178,19 @@ def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
 
 
 def test_every_tasks_full_preset_is_a_valid_brax_config():
-    # Playground's ratio for every task, as docs/results.md states it: 81,920 env steps and 256 gradient
-    # steps per update
+    # Playground's ratio for every task, as docs/results.md states it: 320 env steps per gradient step, in
+    # updates of 81,920 env steps (256 gradient steps); bi_gather's 2,048 envs take a quarter of that
     for task in ("bi_push", "bi_gather", "bi_lift", "bi_reorient"):
         cfg = config.ppo_config(task, preset="full")
         driver.check_config(cfg)
-        assert cfg.batch_size * cfg.num_minibatches * cfg.unroll_length == 81_920, task
-        assert cfg.num_minibatches * cfg.num_updates_per_batch == 256, task
+        env_steps = cfg.batch_size * cfg.num_minibatches * cfg.unroll_length
+        assert env_steps == 81_920 * cfg.num_envs // 8192, task
+        assert env_steps == 320 * cfg.num_minibatches * cfg.num_updates_per_batch, task
         assert cfg.stagger_episodes, task  # every GPU result since 2026-12-16 is staggered
+    gather = config.ppo_config("bi_gather", preset="full")
+    assert (gather.num_envs, gather.env.gum_line, gather.env.gum_objects_episodes) == (2048, "tcps", 2)
+    overrides, env_cfg = driver.build_env_config("bi_gather", gather, {})
+    assert env_cfg["gum_line"] == "tcps" and env_cfg["gum_objects_episodes"] == 2  # reaches the env
     assert not config.ppo_config("bi_push", preset="cpu").stagger_episodes
 
 
