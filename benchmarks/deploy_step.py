@@ -39,7 +39,7 @@ def main():
     cli.use_compilation_cache()
     out = Path(tempfile.mkdtemp()) / "policy.npz"
     _, policy = export.export(args.policy, out)
-    env = registry.make(policy.task, **policy.config["env_overrides"])
+    env = registry.make(policy.task, worlds=1, **policy.config["env_overrides"])
     bridge = arms.ArmBridge(env)
     c = bridge.controller
     target = jnp.asarray(env.rest_tcp)

@@ -19,9 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bitouch_mjx import envs
 from bitouch_mjx.envs.geometry import wrap_angle
-from bitouch_mjx.ppo import cli, driver
+from bitouch_mjx.ppo import cli, driver, registry
 
 
 def main():
@@ -43,7 +42,7 @@ def main():
         overrides = cli.env_overrides("bi_gather", args.settings)
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
-    env = envs.make("bi_gather", image_size=32, **overrides)
+    env = registry.make("bi_gather", worlds=args.episodes, image_size=32, **overrides)
     if args.action != "steer":
         env.controller.cfg = dataclasses.replace(env.controller.cfg, action_axes=("x", "y", "rz"))
     cfg = env.controller.cfg

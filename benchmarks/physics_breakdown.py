@@ -106,7 +106,7 @@ def main() -> None:
         overrides = cli.env_overrides(args.task, args.settings, {"tactile_enabled": False})
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
-    env = registry.make(args.task, **overrides)
+    env = registry.make(args.task, worlds=args.num_envs, **overrides)
     chosen = variants(env.scene_config)
     if args.only:
         names = [v.strip() for v in args.only.split(",") if v.strip()]

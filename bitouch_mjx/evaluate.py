@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     set_keys = {k.removeprefix("env.") for k, _ in args.settings}
     for line in replaced_key_notes(env, set_keys):
         print(f"{PROG}: note: {line}", file=sys.stderr)
-    if "warp_naconmax" not in set_keys:
+    if "warp_naconmax" not in set_keys or not int(overrides.get("warp_naconmax", 0) or 0):
         # The training run's contacts per world (its worlds per device), for one world per episode here.
         worlds = int(ckpt.config["ppo"]["num_envs"]) // max(int(ckpt.config.get("devices", 1)), 1)
         scaled = driver.warp_contacts_for(overrides, worlds, episodes)

@@ -115,7 +115,7 @@ def policy_env(policy):
     from bitouch_mjx.ppo import checkpoint, registry
 
     try:
-        env = registry.make(policy.task, **checkpoint.run_env_overrides(policy.config))
+        env = registry.make(policy.task, worlds=1, **checkpoint.run_env_overrides(policy.config))
     except KeyError:
         raise cli.UsageError(f"the policy's task {policy.task!r} is not known here") from None
     except ValueError as e:

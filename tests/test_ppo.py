@@ -15,7 +15,7 @@ import pytest
 
 import fake_env
 from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
-from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks, progress
+from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks, progress, registry
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO = TESTS_DIR.parent
@@ -175,6 +175,11 @@ def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
     assert got["warp_naconmax"] == 15
     with pytest.raises(driver.ConfigError, match="warp_contacts_per_world must be positive"):
         driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)
+    # What notebooks and scripts rebuilding a checkpoint's env do: registry.make(..., worlds=N)
+    assert registry.warp_sized({"impl": "warp", "warp_naconmax": 0}, 4)["warp_naconmax"] == 64
+    assert registry.warp_sized({"impl": "warp", "warp_naconmax": 100}, 4)["warp_naconmax"] == 100  # explicit
+    assert registry.warp_sized({"impl": "warp", "warp_naconmax": -1}, 4)["warp_naconmax"] == -1  # the env refuses it
+    assert registry.warp_sized({"image_size": 32}, 4) == {"image_size": 32}
 
 
 def test_every_tasks_full_preset_is_a_valid_brax_config():

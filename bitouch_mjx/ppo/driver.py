@@ -34,7 +34,6 @@ from brax.envs.base import Env, State, Wrapper
 from brax.training.agents.ppo import train as brax_ppo
 
 from bitouch_mjx import envs
-from bitouch_mjx.envs import base as env_base
 from bitouch_mjx.envs.wrappers import wrap_for_training
 from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, evaluation, networks, registry
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
@@ -167,8 +166,10 @@ def check_config(cfg: ml_collections.ConfigDict) -> None:
         raise ConfigError(f"num-envs {cfg.num_envs} is not divisible by the {ndev} local devices "
                           f"({jax.default_backend()}); use a multiple of {ndev}")
     if (cfg.batch_size * cfg.num_minibatches) % cfg.num_envs:
+        hint = (f" (e.g. --set num_minibatches={cfg.num_envs // cfg.batch_size})"
+                if cfg.num_envs % cfg.batch_size == 0 else "")
         raise ConfigError(f"batch_size x num_minibatches = {cfg.batch_size * cfg.num_minibatches} must be a "
-                          f"multiple of num-envs {cfg.num_envs}")
+                          f"multiple of num-envs {cfg.num_envs}{hint}")
     if cfg.batch_size % ndev:
         raise ConfigError(f"batch_size {cfg.batch_size} is not divisible by the {ndev} local devices")
     for key in ("learning_rate", "discounting", "gae_lambda", "clipping_epsilon"):
@@ -239,12 +240,10 @@ def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds:
         return out
     if int(out.get("warp_naconmax", 0)) > 0:
         per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
-    else:
-        per_world = int(out.get("warp_contacts_per_world", env_base.WARP_CONTACTS_PER_WORLD))
-        if per_world <= 0:
-            raise ConfigError(f"warp_contacts_per_world must be positive, got {per_world}")
-    out["warp_naconmax"] = per_world * max(int(to_worlds), 1)
-    return out
+        return dict(out, warp_naconmax=per_world * max(int(to_worlds), 1))
+    if int(out.get("warp_contacts_per_world", 1)) <= 0:
+        raise ConfigError(f"warp_contacts_per_world must be positive, got {out['warp_contacts_per_world']}")
+    return registry.warp_sized(out, to_worlds)
 
 
 def _make_env(task: str, overrides: Mapping[str, Any]):

@@ -41,10 +41,27 @@ def default_config(name: str) -> ml_collections.ConfigDict:
     return envs.default_config(name)
 
 
-def make(name: str, **config_overrides):
+def make(name: str, *, worlds: int | None = None, **config_overrides):
+    """The env `name` with these config keys; `worlds`: the batch it will run (vmapped resets), which sizes
+    MuJoCo Warp's contact buffer when impl=warp leaves warp_naconmax 0 (see warp_sized)."""
+    if worlds is not None:
+        config_overrides = warp_sized(config_overrides, worlds)
     if name in _EXTRA:
         return _EXTRA[name][0](**config_overrides)
     envs = _project_envs()
     if envs is None or name not in task_names():
         raise KeyError(name)
     return envs.make(name, **config_overrides)
+
+
+def warp_sized(overrides: dict[str, Any], worlds: int) -> dict[str, Any]:
+    """The overrides with warp_naconmax = warp_contacts_per_world x `worlds` if impl=warp leaves it 0
+    (MuJoCo Warp keeps one contact buffer for all worlds of a batch); otherwise unchanged. The env
+    rejects a non-positive contacts-per-world or a negative warp_naconmax."""
+    out = dict(overrides)
+    if out.get("impl") == "warp" and int(out.get("warp_naconmax", 0) or 0) == 0:
+        from bitouch_mjx.envs import base
+
+        per_world = int(out.get("warp_contacts_per_world", base.WARP_CONTACTS_PER_WORLD))
+        out["warp_naconmax"] = max(per_world, 0) * max(int(worlds), 1)
+    return out
