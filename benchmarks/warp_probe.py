@@ -50,9 +50,9 @@ def make_env(task, impl, num_envs, args, overrides):
     from bitouch_mjx.ppo import registry
 
     o = dict(overrides, impl=impl)
-    if impl == "warp" and not o.get("warp_naconmax"):
-        o["warp_naconmax"] = args.contacts_per_world * num_envs
-    return registry.make(task, **o)  # the env silences Warp's iteration-cap printfs; overflows still print
+    o.setdefault("warp_contacts_per_world", args.contacts_per_world)
+    # The env silences Warp's iteration-cap printfs; overflows still print.
+    return registry.make(task, worlds=num_envs, **o)
 
 
 def nacon_report(env, state):

@@ -65,9 +65,9 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
     import jax
     import jax.numpy as jnp
 
-    from bitouch_mjx.ppo import driver, registry
+    from bitouch_mjx.ppo import registry
 
-    env = env if env is not None else registry.make(task, **driver.warp_contacts_for(overrides, num_envs, num_envs))
+    env = env if env is not None else registry.make(task, worlds=num_envs, **overrides)
     reset = jax.jit(jax.vmap(env.reset))
     vstep = jax.vmap(env.step)
     action_size = int(env.action_size)
