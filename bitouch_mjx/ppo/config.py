@@ -107,7 +107,7 @@ _TASK_OVERRIDES: dict[str, dict[str, dict[str, Any]]] = {
         # The paper's curriculum in one run (each env's first 2 episodes on the object line, then the TCP
         # line) on a quarter of the envs: 4x the updates and the episodes per env for the same env steps.
         # H100, 4.8 min: 89/120 (22/30 on the paper's protocol), where 8,192 envs gave 68-71/120 (H200);
-        # past ~3.5 M env steps its success fell (docs/results.md, thirty-fifth and thirty-sixth sessions).
+        # on MuJoCo Warp, past ~3.5 M env steps, its success fell (docs/results.md, 35th and 36th sessions).
         "bi_gather": {"num_envs": 2048, "num_minibatches": 8, "env.gum_line": "tcps", "env.gum_objects_episodes": 2},
     },
 }
