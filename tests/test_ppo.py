@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 
 import jax
@@ -169,6 +170,10 @@ def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
 
 
 def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
+    # train_summary.json records the buffer a Warp run was built with (config.json keeps the 0 that sized it).
+    warp_env = types.SimpleNamespace(config=types.SimpleNamespace(impl="warp", warp_naconmax=320))
+    assert driver._warp_buffer(warp_env) == 320
+    assert driver._warp_buffer(types.SimpleNamespace(config=types.SimpleNamespace(impl="jax"))) is None
     # What train, evaluate and bench do with `--set impl=warp` alone: 16 per world by default, or as set.
     assert driver.warp_contacts_for({"impl": "warp"}, 8, 20)["warp_naconmax"] == 16 * 20
     got = driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 5, "warp_naconmax": 0}, 8, 3)
@@ -231,6 +236,7 @@ def test_tiny_training_writes_config_checkpoints_and_tensorboard(trained_run):
     assert list(trained_run.glob("events.out.tfevents.*"))
     summary = json.loads((trained_run / "train_summary.json").read_text())
     assert summary["env_steps"] == 4096 and summary["env_steps_per_s"] > 0
+    assert summary["warp_naconmax"] is None  # not on Warp
     assert "perf/env_steps_per_s" in summary["last_scalars"]
     ckpt = checkpoint.load(trained_run)
     assert ckpt.step == 4096
@@ -490,8 +496,6 @@ def test_group_table_gives_successes_per_perturbation_count():
 
 
 def test_evaluate_notes_a_training_key_that_the_eval_protocol_replaces():
-    import types
-
     from bitouch_mjx import evaluate
     from bitouch_mjx.envs import bi_gather
 

@@ -451,11 +451,20 @@ def train(task: str,
             env_steps=steps, total_env_steps=step_offset + steps, wall_clock_s=wall,
             env_steps_per_s=steps / wall if wall > 0 else None,
             env_steps_per_s_after_first_epoch=steady, devices=ndev, backend=jax.default_backend(),
+            warp_naconmax=_warp_buffer(env),  # config.json keeps 0 (sized per batch); this is what ran
             stopped_by_time_limit=stopped, checkpoint=str(last_ckpt[-1]) if last_ckpt else None, last_scalars=summary)), indent=2, sort_keys=True))
     return TrainResult(logdir=logdir, checkpoint=last_ckpt[-1] if last_ckpt else None, make_policy=make_policy,
                        params=params, env_steps=steps, total_env_steps=step_offset + steps, wall_clock_s=wall,
                        env_steps_per_s=steps / wall if wall > 0 else 0.0,
                        env_steps_per_s_after_first_epoch=steady, metrics=summary, stopped_by_time_limit=stopped)
+
+
+def _warp_buffer(env) -> int | None:
+    """MuJoCo Warp's contact buffer (all worlds of one device) the env was built with; None off Warp."""
+    config = getattr(env, "config", None)
+    if getattr(config, "impl", None) != "warp":
+        return None
+    return int(config.warp_naconmax)
 
 
 def versions() -> dict[str, str]:
