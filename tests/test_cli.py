@@ -81,6 +81,14 @@ def test_train_rejects_an_unknown_drive_or_physics_impl_before_writing(setting, 
     assert not (tmp_path / "run").exists()
 
 
+def test_train_on_warp_with_no_contacts_per_world_is_one_line(capsys, tmp_path):
+    code, err = _run_in_process(train.main, ["--task", "bi_lift", "--logdir", str(tmp_path / "run"), "--set",
+                                             "impl=warp", "--set", "warp_contacts_per_world=0"], capsys)
+    assert code == 2 and "warp_contacts_per_world positive" in err
+    _assert_one_line(err)
+    assert not (tmp_path / "run").exists()
+
+
 def test_train_on_warp_without_warp_lang_says_how_to_install_it(monkeypatch, capsys, tmp_path):
     monkeypatch.setitem(sys.modules, "warp", None)  # `import warp` now raises ImportError
     code, err = _run_in_process(train.main, ["--task", "bi_lift", "--logdir", str(tmp_path / "run"),

@@ -178,8 +178,8 @@ def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
     assert driver.warp_contacts_for({"impl": "warp"}, 8, 20)["warp_naconmax"] == 16 * 20
     got = driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 5, "warp_naconmax": 0}, 8, 3)
     assert got["warp_naconmax"] == 15
-    with pytest.raises(driver.ConfigError, match="warp_contacts_per_world must be positive"):
-        driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)
+    # A non-positive count sizes no buffer, which the env refuses (one line and exit 2 in train: test_cli).
+    assert driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)["warp_naconmax"] == 0
     # What notebooks and scripts rebuilding a checkpoint's env do: registry.make(..., worlds=N)
     assert registry.warp_sized({"impl": "warp", "warp_naconmax": 0}, 4)["warp_naconmax"] == 64
     assert registry.warp_sized({"impl": "warp", "warp_naconmax": 100}, 4)["warp_naconmax"] == 100  # explicit

@@ -241,8 +241,6 @@ def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds:
     if int(out.get("warp_naconmax", 0)) > 0:
         per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
         return dict(out, warp_naconmax=per_world * max(int(to_worlds), 1))
-    if int(out.get("warp_contacts_per_world", 1)) <= 0:
-        raise ConfigError(f"warp_contacts_per_world must be positive, got {out['warp_contacts_per_world']}")
     return registry.warp_sized(out, to_worlds)
 
 
