@@ -107,7 +107,8 @@ _TASK_OVERRIDES: dict[str, dict[str, dict[str, Any]]] = {
         # The paper's curriculum in one run (each env's first 2 episodes on the object line, then the TCP
         # line) on a quarter of the envs: 4x the updates and the episodes per env for the same env steps.
         # H100, 4.8 min: 89/120 (22/30 on the paper's protocol), where 8,192 envs gave 68-71/120 (H200);
-        # on MuJoCo Warp, past ~3.5 M env steps, its success fell (docs/results.md, 35th and 36th sessions).
+        # on MuJoCo Warp, past ~3.5 M env steps, its success fell (docs/results.md, 35th and 36th sessions);
+        # on Warp with entropy_cost=1e-3 it held: 26/30 and 102/120 in 4.9 min (38th), where on JAX 1e-3 is worse.
         "bi_gather": {"num_envs": 2048, "num_minibatches": 8, "env.gum_line": "tcps", "env.gum_objects_episodes": 2},
     },
 }
