@@ -1,6 +1,6 @@
 """Compile time against run time of one task's wrapped env (the tests' shape: 4 worlds, 32² images) under
 JAX's compiler-effort settings, each in a fresh process with no persistent cache (a benchmark, not a test).
-    python benchmarks/compile_flags.py [--task bi_push] [--steps 25]
+    python benchmarks/compile_flags.py [--task bi_push] [--steps 25] [--only default,backend_opt_level=1]
 Prints, per setting: seconds to compile reset and step, and seconds for the steps after that."""
 from __future__ import annotations
 
@@ -41,8 +41,9 @@ def child(task: str, steps: int) -> dict:
     for _ in range(steps):
         state = step(state, action)
     jax.block_until_ready(state)
-    obj = float(jnp.sum(state.obs["proprio"]))
-    return dict(compile_s=round(compile_s, 1), run_s=round(time.perf_counter() - t0, 2), proprio_sum=obj)
+    run_s = time.perf_counter() - t0
+    # Against the default's, this sum shows whether a setting changed the numbers (level 0 does, in the 7th digit).
+    return dict(compile_s=round(compile_s, 1), run_s=round(run_s, 2), proprio_sum=float(jnp.sum(state.obs["proprio"])))
 
 
 def main() -> None:
