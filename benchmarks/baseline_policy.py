@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import cli, driver, evaluation, registry
+from bitouch_mjx.ppo import cli, driver, evaluation
 
 
 def main():
@@ -32,7 +32,7 @@ def main():
         overrides = cli.env_overrides(args.task, args.settings)
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
-    env = registry.make(args.task, worlds=args.episodes, image_size=args.image_size, **overrides)
+    env = envs.make(args.task, worlds=args.episodes, image_size=args.image_size, **overrides)
     runner = evaluation.EpisodeRunner(env, args.episodes, env.config.episode_length)
 
     shape = (args.episodes, env.action_size)  # the rollout calls the policy on the whole batch

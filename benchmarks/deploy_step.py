@@ -35,12 +35,13 @@ def main():
     args = p.parse_args()
     from bitouch_mjx.deploy import arms, export, gan, goals
     from bitouch_mjx.models import mg400
-    from bitouch_mjx.ppo import cli, registry
+    from bitouch_mjx import envs
+    from bitouch_mjx.ppo import cli
 
     cli.use_compilation_cache()
     out = Path(tempfile.mkdtemp()) / "policy.npz"
     _, policy = export.export(args.policy, out)
-    env = registry.make(policy.task, worlds=1, **policy.config["env_overrides"])
+    env = envs.make(policy.task, worlds=1, **policy.config["env_overrides"])
     bridge = arms.ArmBridge(env)
     c = bridge.controller
     target = jnp.asarray(env.rest_tcp)

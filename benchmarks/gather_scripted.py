@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bitouch_mjx.envs.geometry import wrap_angle
-from bitouch_mjx.ppo import cli, driver, registry
+from bitouch_mjx import envs
+from bitouch_mjx.ppo import cli, driver
 
 
 def main():
@@ -45,8 +46,8 @@ def main():
         p.error(str(e))
     overrides = {"tactile_enabled": False, **overrides}  # the script steers by the true state
     if args.episodes is None:
-        args.episodes = registry.make("bi_gather", **{**overrides, "impl": "jax"}).eval_episodes
-    env = registry.make("bi_gather", worlds=args.episodes, **overrides)
+        args.episodes = envs.make("bi_gather", **{**overrides, "impl": "jax"}).eval_episodes
+    env = envs.make("bi_gather", worlds=args.episodes, **overrides)
     if args.action == "lateral":
         env.controller.cfg = dataclasses.replace(env.controller.cfg, action_axes=("x", "y", "rz"), x_offset=0.0)
     elif (args.action == "paper") != (env.config.action == "lateral"):

@@ -37,7 +37,8 @@ from mujoco import mjx
 
 from bitouch_mjx.models import scene
 from bitouch_mjx.models.sim import physics_steps
-from bitouch_mjx.ppo import cli, driver, registry
+from bitouch_mjx import envs
+from bitouch_mjx.ppo import cli, driver
 
 
 def variants(cfg: scene.SceneConfig) -> dict:
@@ -93,7 +94,7 @@ def joint_columns(m: mujoco.MjModel, ref: mujoco.MjModel) -> tuple[np.ndarray, n
 
 def main() -> None:
     p = cli.OneLineParser(description=__doc__.splitlines()[0])  # bad input: one line, exit 2
-    p.add_argument("--task", default="bi_reorient", choices=registry.task_names())
+    p.add_argument("--task", default="bi_reorient", choices=envs.task_names())
     p.add_argument("--num-envs", type=cli.positive_int, default=8192)
     p.add_argument("--warmup", type=cli.positive_int, default=5, help="random-action env steps before timing")
     p.add_argument("--repeats", type=cli.positive_int, default=3)
@@ -106,7 +107,7 @@ def main() -> None:
         overrides = cli.env_overrides(args.task, args.settings, {"tactile_enabled": False})
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
-    env = registry.make(args.task, worlds=args.num_envs, **overrides)
+    env = envs.make(args.task, worlds=args.num_envs, **overrides)
     chosen = variants(env.scene_config)
     if args.only:
         names = [v.strip() for v in args.only.split(",") if v.strip()]

@@ -19,7 +19,8 @@ import numpy as np
 
 from bitouch_mjx.envs.bi_push import PATH_KINDS, path_y
 from bitouch_mjx.envs.geometry import mean_angle, nearest_face_angle, unit, wrap_angle
-from bitouch_mjx.ppo import cli, driver, registry
+from bitouch_mjx import envs
+from bitouch_mjx.ppo import cli, driver
 
 
 def main():
@@ -41,9 +42,9 @@ def main():
     except (cli.UsageError, driver.ConfigError) as e:
         p.error(str(e))
     overrides = {"tactile_enabled": False, **overrides}
-    env = registry.make("bi_push", **overrides)
+    env = envs.make("bi_push", **overrides)
     if env.config.impl == "warp":  # Warp's contact buffer is sized for the batch: one world per test
-        env = registry.make("bi_push", worlds=env.eval_episodes, **overrides)
+        env = envs.make("bi_push", worlds=env.eval_episodes, **overrides)
     c = env.config
 
     def policy(state):

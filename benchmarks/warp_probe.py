@@ -47,12 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_env(task, impl, num_envs, args, overrides):
-    from bitouch_mjx.ppo import registry
+    from bitouch_mjx import envs
 
     o = dict(overrides, impl=impl)
     o.setdefault("warp_contacts_per_world", args.contacts_per_world)
     # The env silences Warp's iteration-cap printfs; overflows still print.
-    return registry.make(task, worlds=num_envs, **o)
+    return envs.make(task, worlds=num_envs, **o)
 
 
 def nacon_report(env, state):

@@ -65,9 +65,9 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
     import jax
     import jax.numpy as jnp
 
-    from bitouch_mjx.ppo import registry
+    from bitouch_mjx import envs
 
-    env = env if env is not None else registry.make(task, worlds=num_envs, **overrides)
+    env = env if env is not None else envs.make(task, worlds=num_envs, **overrides)
     reset = jax.jit(jax.vmap(env.reset))
     vstep = jax.vmap(env.step)
     action_size = int(env.action_size)
@@ -137,10 +137,11 @@ def main(argv: list[str] | None = None) -> int:
     with cli.quiet_stdout():
         import jax
 
-        from bitouch_mjx.ppo import driver, registry
+        from bitouch_mjx import envs
+        from bitouch_mjx.ppo import driver
     cli.use_compilation_cache()
 
-    tasks = tuple(registry.task_names())
+    tasks = tuple(envs.task_names())
     chosen = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tasks
     unknown = [t for t in chosen if t not in tasks]
     if unknown or not chosen:
@@ -159,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     bases = {}
     for task in chosen:  # every bad --set fails here, before anything runs
-        default = registry.default_config(task)
+        default = envs.default_config(task)
         base = {"image_size": args.image_size} if args.image_size is not None and "image_size" in default else {}
         try:
             bases[task] = default, cli.env_overrides(task, args.settings, base)

@@ -43,7 +43,7 @@ def build_parser() -> cli.OneLineParser:
 def replaced_key_notes(env, set_keys) -> list[str]:
     """Say which --set keys this evaluation does not read (the env's eval protocol sets them instead)."""
     return [f"{key} is training's; evaluation uses {eval_key}={env.config[eval_key]} (--set {eval_key}=...)"
-            for key, eval_key in getattr(env, "eval_replaces", {}).items()
+            for key, eval_key in env.eval_replaces.items()
             if key in set_keys and eval_key not in set_keys]
 
 
@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     with cli.quiet_stdout():
         import numpy as np
 
-        from bitouch_mjx.ppo import checkpoint, driver, evaluation, registry
+        from bitouch_mjx import envs
+        from bitouch_mjx.ppo import checkpoint, driver, evaluation
     cli.use_compilation_cache()
 
     try:
@@ -78,11 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         except checkpoint.CheckpointError as e:
             raise cli.UsageError(str(e)) from None
         task = ckpt.config["task"]
-        if task not in registry.task_names():
+        if task not in envs.task_names():
             raise cli.UsageError(f"the checkpoint's task {task!r} is not available here")
         overrides = eval_overrides(ckpt.config, args.settings, nominal=args.nominal)
         try:
-            env = registry.make(task, **overrides)
+            env = envs.make(task, **overrides)
         except (ValueError, KeyError, TypeError) as e:
             raise cli.UsageError(f"cannot build env {task} with {overrides}: {e}") from None
     except cli.SettingsHelp as e:
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     except (cli.UsageError, driver.ConfigError) as e:
         return cli.fail(PROG, str(e))
 
-    episodes = args.episodes or int(getattr(env, "eval_episodes", 0) or DEFAULT_EPISODES)
+    episodes = args.episodes or int(env.eval_episodes or DEFAULT_EPISODES)
     set_keys = {k.removeprefix("env.") for k, _ in args.settings}
     for line in replaced_key_notes(env, set_keys):
         print(f"{PROG}: note: {line}", file=sys.stderr)
@@ -101,9 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         scaled = driver.warp_contacts_for(overrides, worlds, episodes)
         if scaled != overrides:
             overrides = scaled
-            env = registry.make(task, **overrides)
-    env_cfg = getattr(env, "config", None)
-    episode_length = int(getattr(env_cfg, "episode_length", 0) or ckpt.config["env_config"]["episode_length"])
+            env = envs.make(task, **overrides)
+    episode_length = int(env.config.episode_length)
     metric_names = driver.eval_metric_names(env)
     from brax.training.agents.ppo import networks as ppo_networks
 
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
                                       make_policy=ppo_networks.make_inference_fn(ckpt.networks),
                                       record=args.video is not None)
     results = runner.run(ckpt.params, seed=args.seed)
-    groups = getattr(env, "eval_groups", None)
+    groups = env.eval_groups
     data = evaluation.results_json(task, results, extra=dict(checkpoint=str(ckpt.path), step=ckpt.step,
                                                              seed=args.seed, env_overrides=overrides),
                                    groups=groups)
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(json.dumps(data, indent=2, sort_keys=True))
     if args.video is not None:
-        ctrl_dt = float(getattr(env_cfg, "ctrl_dt", 0.1) or 0.1)
+        ctrl_dt = float(env.config.ctrl_dt)
         try:
             frames = evaluation.compose_frames(results.trajectory, evaluation.scene_render_fn(env))
         except Exception as e:  # noqa: BLE001 - no GL here, say: the tactile images alone still make a video

@@ -11,20 +11,12 @@ if not os.environ.get("DISPLAY"):
 import numpy as np  # noqa: E402
 
 
-def scene_camera(lookat=(0.0, 0.0, 0.15), distance=0.85, azimuth=150.0, elevation=-32.0):
-    import mujoco
-
-    cam = mujoco.MjvCamera()
-    cam.lookat[:] = lookat
-    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
-    return cam
-
-
 def render_task(task: str, width: int = 960, height: int = 720, seed: int = 0) -> np.ndarray:
     """RGB image (H, W, 3) of the task's scene after a reset."""
     import mujoco
 
     from bitouch_mjx import envs
+    from bitouch_mjx.models.scene import scene_camera
 
     env = envs.make(task)
     model, data = env.reset_mj_data(seed)

@@ -165,10 +165,11 @@ def _same(a, b) -> bool:
 def policy_env(policy):
     """The env the policy was trained in (as evaluate rebuilds it), refused if its observation or control
     settings are no longer the policy's."""
-    from bitouch_mjx.ppo import checkpoint, registry
+    from bitouch_mjx import envs
+    from bitouch_mjx.ppo import checkpoint
 
     try:
-        env = registry.make(policy.task, worlds=1, **checkpoint.run_env_overrides(policy.config))
+        env = envs.make(policy.task, worlds=1, **checkpoint.run_env_overrides(policy.config))
     except KeyError:
         raise cli.UsageError(f"the policy's task {policy.task!r} is not known here") from None
     except ValueError as e:

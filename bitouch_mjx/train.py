@@ -53,7 +53,8 @@ def build_parser() -> cli.OneLineParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with cli.quiet_stdout():
-        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, registry
+        from bitouch_mjx import envs
+        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver
     cli.use_compilation_cache()
 
     try:
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.task is None:
                 args.task = restored_config["task"]
         args.task = args.task or DEFAULT_TASK
-        tasks = registry.task_names()
+        tasks = envs.task_names()
         if args.task not in tasks:
             raise cli.UsageError(f"unknown task {args.task!r}; choose from {', '.join(tasks) or '(none registered)'}")
 
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         for key in ("num_envs", "num_timesteps", "seed", "max_minutes"):
             if getattr(args, key) is not None:
                 ppo_cfg[key] = getattr(args, key)
-        env_default = registry.default_config(args.task)
+        env_default = envs.default_config(args.task)
         if args.image_mode is not None:
             env_overrides["image_mode"] = args.image_mode
         if args.image_size is not None:
@@ -196,26 +197,17 @@ def achievement_lines(task: str, metrics: dict, total_env_steps: int) -> list[st
 
 
 def _continue_curriculum(env_overrides: dict, restored_config: dict) -> dict:
-    """A resumed run's envs start with no episodes counted, so a per-env curriculum would begin again
-    (bi_gather's gum_objects_episodes: object-line episodes first). Take off the episode rounds the
-    checkpoint's run trained since it started (its own count already excludes earlier starts' rounds);
-    rounded down, so no env gets fewer object-line episodes than asked."""
+    """A resumed run's env overrides, with bi_gather's one-run curriculum taken on from where it stopped."""
     first = int(env_overrides.get("gum_objects_episodes", 0))
     if first <= 0:
         return env_overrides
-    length = int(restored_config["env_config"]["episode_length"])
-    trained = int(restored_config.get("step", 0)) - _start_step(restored_config)
-    rounds = max(trained, 0) // (int(restored_config["ppo"]["num_envs"]) * length)
-    return {**env_overrides, "gum_objects_episodes": max(0, first - rounds)}
+    from bitouch_mjx.envs import bi_gather
+    from bitouch_mjx.ppo import checkpoint
 
-
-def _start_step(run_config: dict) -> int:
-    """The step a run started at: its config's start_step, else (a run written before that key existed) the
-    name of the checkpoint it resumed from."""
-    if "start_step" in run_config:
-        return int(run_config["start_step"])
-    name = Path(run_config.get("resumed_from") or "").name
-    return int(name) if name.isdigit() else 0
+    trained = int(restored_config.get("step", 0)) - checkpoint.start_step(restored_config)
+    left = bi_gather.objects_episodes_left(first, trained, int(restored_config["ppo"]["num_envs"]),
+                                           int(restored_config["env_config"]["episode_length"]))
+    return {**env_overrides, "gum_objects_episodes": left}
 
 
 def _backend() -> str:

@@ -7,14 +7,12 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 
 import jax  # noqa: E402
 
+from bitouch_mjx.envs import TASKS as _TASKS  # noqa: E402
 from bitouch_mjx.ppo import cli  # noqa: E402
 
 cli.use_compilation_cache()  # the CLIs' cache (~/.cache/bitouch_mjx/jax; JAX_COMPILATION_CACHE_DIR moves it)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-
-
-_TASKS = ("bi_push", "bi_reorient", "bi_gather", "bi_lift")
 
 
 def pytest_collection_modifyitems(config, items):

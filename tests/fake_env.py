@@ -9,7 +9,7 @@ midpoint from a goal; `success` latches once the midpoint has come within `succe
     obs['proprio']    (6,)  both positions and the goal
     obs['privileged'] (3,)  midpoint and its distance to the goal
 
-`register()` adds it to bitouch_mjx.ppo's task registry under the name FAKE_TASK, so the driver and the
+`register()` adds it to the task registry (bitouch_mjx.envs) under the name FAKE_TASK, so the driver and the
 CLIs find it with `make()` like a real task.
 """
 from __future__ import annotations
@@ -18,7 +18,9 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
+
+from bitouch_mjx.envs.base import TaskEnv
 
 FAKE_TASK = "fake_touch"
 
@@ -39,7 +41,7 @@ def default_config() -> ml_collections.ConfigDict:
     )
 
 
-class FakeTouchEnv(Env):
+class FakeTouchEnv(TaskEnv):
     """Point-mass env with tactile blobs; duck-compatible with the real Bi-Touch envs."""
 
     eval_metrics = ("final_error_mm", "success")
@@ -127,12 +129,8 @@ class FakeTouchEnv(Env):
         }
 
 
-def make(**overrides) -> FakeTouchEnv:
-    return FakeTouchEnv(**overrides)
-
-
 def register() -> None:
-    """Make FAKE_TASK known to bitouch_mjx.ppo's registry (idempotent)."""
-    from bitouch_mjx.ppo import registry
+    """Make FAKE_TASK known to the task registry, bitouch_mjx.envs (idempotent)."""
+    from bitouch_mjx import envs
 
-    registry.register(FAKE_TASK, make, default_config)
+    envs.register(FAKE_TASK, FakeTouchEnv, default_config)

@@ -293,7 +293,7 @@ def test_a_nested_env_key_reaches_make_as_its_whole_section():
     overrides, _ = driver.build_env_config(fake_env.FAKE_TASK, cfg, cli.coerce_env_settings(env_settings, env_default))
     assert cfg.learning_rate == 1e-3
     assert overrides["reward_config"] == {"scales": {"distance": 2.5}}
-    assert fake_env.make(**overrides).config.reward_config.scales.distance == 2.5
+    assert fake_env.FakeTouchEnv(**overrides).config.reward_config.scales.distance == 2.5
 
 
 @pytest.mark.parametrize("user_setting, expected", [(None, "{xdg}/bitouch_mjx/jax"), ("{tmp}/mine", "{tmp}/mine"),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bitouch_mjx import envs
-from bitouch_mjx.envs import bi_gather, bi_lift, bi_push, bi_reorient
+from bitouch_mjx.envs import bi_gather, bi_lift, bi_push, bi_reorient, geometry
 from bitouch_mjx.envs.wrappers import wrap_for_training
 
 N = 4
@@ -102,7 +102,7 @@ def test_holding_still_does_not_end_the_episode(task):
 
 
 def test_make_rejects_unknown_task_and_key():
-    with pytest.raises(ValueError, match="unknown task"):
+    with pytest.raises(KeyError, match="unknown task"):
         envs.make("bi_juggle")
     with pytest.raises(KeyError, match="no config key"):
         envs.make("bi_push", not_a_key=1)
@@ -132,9 +132,9 @@ def test_bi_push_reward_terms():
 def test_bi_reorient_reward_terms():
     scales = dict(position=2.0, orientation=1.0, tip_alignment=2.0, contact_point=3.0, over_squeeze=1.0)
     th = np.pi / 6
-    tips = bi_reorient.tip_targets(th)
+    tips = geometry.tip_targets(th)
     assert np.allclose(tips, [th + np.pi / 2, th - np.pi / 2])
-    ctrl = bi_reorient.contact_points(jnp.zeros(2), 0.0, 0.10, 0.005)
+    ctrl = geometry.contact_points(jnp.zeros(2), 0.0, 0.10, 0.005)
     assert np.allclose(ctrl, [[0, -0.045], [0, 0.045]], atol=1e-7)  # end faces pressed in by 5 mm
     r, t = bi_reorient.bi_reorient_reward(
         jnp.zeros(2), jnp.array([0.006, 0.008]), np.pi / 2, 0.0, jnp.array([th + np.pi / 2, th - np.pi]), tips,
@@ -194,7 +194,7 @@ def test_bi_lift_reward_terms():
     scales = dict(height=1.0, tip_alignment=1.0, contact_point=1.0)
     ctrl = jnp.array([[0.0, -0.03], [0.0, 0.03]])
     r, t = bi_lift.bi_lift_reward(jnp.array([0.0, 0.0, 0.05]), jnp.array([0.0, 0.0, 0.02]),
-                                  jnp.array([np.pi / 2, -np.pi / 2]), bi_reorient.tip_targets(0.0), ctrl, ctrl, scales)
+                                  jnp.array([np.pi / 2, -np.pi / 2]), geometry.tip_targets(0.0), ctrl, ctrl, scales)
     assert t["height"] == pytest.approx(-0.03, abs=1e-6)
     assert t["tip_alignment"] == pytest.approx(0.0, abs=1e-6)
     assert r == pytest.approx(-0.03, abs=1e-6)
@@ -364,8 +364,8 @@ def test_bi_gather_reset_takes_no_step_and_a_task_step_must_keep_the_info_keys()
 
     class AddsAKey(bi_push.BiPush):
         def task_step(self, data, info, tcp):
-            reward, done, metrics, info = super().task_step(data, info, tcp)
-            return reward, done, metrics, dict(info, extra=jnp.zeros(()))
+            terms, done, metrics, info = super().task_step(data, info, tcp)
+            return terms, done, metrics, dict(info, extra=jnp.zeros(()))
 
     with pytest.raises(TypeError, match="task_step must keep reset_task's info keys"):
         jax.eval_shape(AddsAKey(bi_push.default_config()).reset, jax.random.PRNGKey(0))
@@ -423,17 +423,17 @@ def test_bi_gather_gum_line_and_rebuild():
     info = dict(info, t=jnp.asarray(c.gum_interval - 2, jnp.int32))
     _, _, _, info1 = task_step(d, info, tcp)
     assert np.allclose(info1["gum"], info["gum"])  # t = h - 1: unchanged
-    _, _, m1, info2 = task_step(d, info1, tcp)
+    r1, _, m1, info2 = task_step(d, info1, tcp)
     new_a = np.array([-0.03, 0.02])
     assert np.allclose(np.cross(np.asarray(info2["gum"]) - new_a, p_o[0, 1] - new_a), 0.0, atol=1e-8)
     # Progress: the gap the cubes closed since the last step (reset's gap, then the moved cube's).
     gap0, gap1 = np.linalg.norm(p_o[0, 0] - p_o[0, 1]), np.linalg.norm(new_a - p_o[0, 1])
     assert float(info["gap_prev"]) == pytest.approx(gap0, abs=1e-6)
-    _, _, m0, _ = task_step(d, info, tcp)
-    assert float(m0["progress"]) == pytest.approx(gap0 - gap1, abs=1e-5)
+    r0, _, m0, _ = task_step(d, info, tcp)
+    assert float(r0["progress"]) == pytest.approx(gap0 - gap1, abs=1e-5)
     assert float(m0["start_distance_mm"]) == pytest.approx(gap0 * 1000, abs=1e-3)
     assert float(m1["start_distance_mm"]) == pytest.approx(gap0 * 1000, abs=1e-3)  # the start's, kept
-    assert float(m1["progress"]) == pytest.approx(0.0, abs=1e-6)  # nothing moved between the two steps
+    assert float(r1["progress"]) == pytest.approx(0.0, abs=1e-6)  # nothing moved between the two steps
 
 
 def test_bi_gather_tcp_line_source():
@@ -623,15 +623,15 @@ def test_bi_lift_progress_is_the_height_gained_towards_the_top_goal():
     task_step = jax.jit(env.task_step)
     # The object rises 10 mm straight up, under the top goal: 10 mm closer to it; then 15 mm down.
     up = d.replace(qpos=d.qpos.at[z_adr].add(0.010))
-    _, _, m1, info1 = task_step(up, info, tcp)
-    assert float(m1["progress"]) == pytest.approx(0.010, abs=1e-5)
-    _, _, m2, _ = task_step(d.replace(qpos=d.qpos.at[z_adr].add(-0.005)), info1, tcp)
-    assert float(m2["progress"]) == pytest.approx(-0.015, abs=1e-5)
+    r1, _, _, info1 = task_step(up, info, tcp)
+    assert float(r1["progress"]) == pytest.approx(0.010, abs=1e-5)
+    r2, _, _, _ = task_step(d.replace(qpos=d.qpos.at[z_adr].add(-0.005)), info1, tcp)
+    assert float(r2["progress"]) == pytest.approx(-0.015, abs=1e-5)
     # Thrown 0.15 m sideways from 10 mm up: dropped, and the 10 mm gained are handed back.
     x_adr = int(env._obj_qpos[0])
-    _, done, m3, _ = task_step(up.replace(qpos=up.qpos.at[x_adr].add(0.15)), info1, tcp)
+    r3, done, _, _ = task_step(up.replace(qpos=up.qpos.at[x_adr].add(0.15)), info1, tcp)
     assert float(done) == 1.0
-    assert float(m3["progress"]) == pytest.approx(-0.010, abs=1e-5)
+    assert float(r3["progress"]) == pytest.approx(-0.010, abs=1e-5)
 
 
 def test_bi_lift_ends_once_the_rising_sensors_have_left_the_object_behind():

@@ -19,7 +19,7 @@ import bitouch_mjx.gym as bgym
 import fake_env
 from bitouch_mjx import envs
 from bitouch_mjx.gym import BiTouchGymEnv, BiTouchVectorEnv
-from bitouch_mjx.ppo import registry
+
 
 SMALL = dict(image_size=8, episode_length=4)
 STEPS = 10  # two 4-step episodes and part of a third, unless the task ends one sooner
@@ -110,7 +110,7 @@ class EndingFakeTouch(fake_env.FakeTouchEnv):
         return state.replace(done=(action[0] > 0.5).astype(np.float32))
 
 
-registry.register(ENDING_TASK, lambda **kw: EndingFakeTouch(**kw), fake_env.default_config)
+envs.register(ENDING_TASK, EndingFakeTouch, fake_env.default_config)
 
 
 def test_vector_env_resets_only_the_envs_that_ended():

@@ -11,12 +11,14 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import pytest
 
 import fake_env
 from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
-from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks, progress, registry
+from bitouch_mjx import envs
+from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks, progress
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO = TESTS_DIR.parent
@@ -171,20 +173,20 @@ def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
 
 def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
     # train_summary.json records the buffer a Warp run was built with (config.json keeps the 0 that sized it).
-    warp_env = types.SimpleNamespace(config=types.SimpleNamespace(impl="warp", warp_naconmax=320))
+    warp_env = types.SimpleNamespace(config=ml_collections.ConfigDict(dict(impl="warp", warp_naconmax=320)))
     assert driver._warp_buffer(warp_env) == 320
-    assert driver._warp_buffer(types.SimpleNamespace(config=types.SimpleNamespace(impl="jax"))) is None
+    assert driver._warp_buffer(types.SimpleNamespace(config=ml_collections.ConfigDict(dict(impl="jax")))) is None
     # What train, evaluate and bench do with `--set impl=warp` alone: 16 per world by default, or as set.
     assert driver.warp_contacts_for({"impl": "warp"}, 8, 20)["warp_naconmax"] == 16 * 20
     got = driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 5, "warp_naconmax": 0}, 8, 3)
     assert got["warp_naconmax"] == 15
     # A non-positive count sizes no buffer, which the env refuses (one line and exit 2 in train: test_cli).
     assert driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)["warp_naconmax"] == 0
-    # What notebooks and scripts rebuilding a checkpoint's env do: registry.make(..., worlds=N)
-    assert registry.warp_sized({"impl": "warp", "warp_naconmax": 0}, 4)["warp_naconmax"] == 64
-    assert registry.warp_sized({"impl": "warp", "warp_naconmax": 100}, 4)["warp_naconmax"] == 100  # explicit
-    assert registry.warp_sized({"impl": "warp", "warp_naconmax": -1}, 4)["warp_naconmax"] == -1  # the env refuses it
-    assert registry.warp_sized({"image_size": 32}, 4) == {"image_size": 32}
+    # What notebooks and scripts rebuilding a checkpoint's env do: envs.make(..., worlds=N)
+    assert envs.warp_sized({"impl": "warp", "warp_naconmax": 0}, 4)["warp_naconmax"] == 64
+    assert envs.warp_sized({"impl": "warp", "warp_naconmax": 100}, 4)["warp_naconmax"] == 100  # explicit
+    assert envs.warp_sized({"impl": "warp", "warp_naconmax": -1}, 4)["warp_naconmax"] == -1  # the env refuses it
+    assert envs.warp_sized({"image_size": 32}, 4) == {"image_size": 32}
 
 
 def test_every_tasks_full_preset_is_a_valid_brax_config():
@@ -335,7 +337,7 @@ def test_training_uses_both_of_two_cpu_devices(tmp_path):
 
 
 def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
-    env = fake_env.make(image_size=8)
+    env = fake_env.FakeTouchEnv(image_size=8)
     wrapped = driver.make_wrap_env_fn(("final_error_mm", "success"))(env, episode_length=3)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
     first_goal = np.asarray(state.info["goal"])
@@ -350,7 +352,7 @@ def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
 
 
 def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
-    env = fake_env.make(image_size=8)
+    env = fake_env.FakeTouchEnv(image_size=8)
     n, length = 16, 5
     wrapped = driver.make_wrap_env_fn(("final_error_mm", "success"), stagger_episodes=True)(env, episode_length=length)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n))
@@ -510,7 +512,8 @@ def test_evaluate_notes_a_training_key_that_the_eval_protocol_replaces():
     assert notes == ["perturbation_count is training's; evaluation uses eval_perturbation_count=(1, 6) "
                      "(--set eval_perturbation_count=...)"]
     assert evaluate.replaced_key_notes(env, {"perturbation_count", "eval_perturbation_count"}) == []
-    assert evaluate.replaced_key_notes(types.SimpleNamespace(config={}), {"perturbation_count"}) == []
+    # A task whose protocol replaces nothing (the contract's default, here the fake env's).
+    assert evaluate.replaced_key_notes(fake_env.FakeTouchEnv(), {"perturbation_count"}) == []
 
 
 class _BlowsUpAtTheWall(fake_env.FakeTouchEnv):

@@ -85,7 +85,7 @@ def test_bi_gather_one_run_curriculum_with_randomisation_trains_and_evaluates(tm
 def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_path, monkeypatch):
     # A checkpoint of 8 envs at 2 × 8 × 20 steps: every env has finished two 20-step episodes of the three
     # it was to train on the object line, so one is left; an explicit --set still wins.
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver, registry
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver
 
     ckpt = tmp_path / "run" / "checkpoints" / f"{320:012d}"
     (ckpt / checkpoint.PARAMS_NAME).mkdir(parents=True)
@@ -93,7 +93,7 @@ def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_pa
     ppo.update(num_envs=8)
     overrides = {"gum_line": "tcps", "gum_objects_episodes": 3, "episode_length": EPISODE, "image_size": 8}
     run_config = {"task": "bi_gather", "step": 2 * 8 * EPISODE, "ppo": ppo, "env_overrides": overrides,
-                  "env_config": {**registry.default_config("bi_gather").to_dict(), **overrides}, "network": {},
+                  "env_config": {**envs.default_config("bi_gather").to_dict(), **overrides}, "network": {},
                   "observation_size": {}, "action_size": 4, "normalize_observations": True}
     (ckpt / checkpoint.CONFIG_NAME).write_text(json.dumps(run_config, default=list))
     seen = []

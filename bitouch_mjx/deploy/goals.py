@@ -13,10 +13,10 @@ runs through the TCPs (the paper's real-world choice); the estimate only says wh
     tracker.update(tcp_task, tracker.estimate(tcp_task))              # after each control step
     tracker.success, tracker.failed                                   # as the env's episode would end
 
-The observation is the env's own `goal_obs` on an info dict built as reset_task builds it, so it cannot
-drift from training's; the few lines that advance a goal or end an episode mirror task_step, and
-tests/test_envs.py checks them step by step against the env fed the same object poses. Poses are task
-frame (x, y, z, yaw), metres and radians.
+The observation is the env's own `goal_obs` on an info dict built as reset_task builds it, and a goal
+advances and an episode ends by the task's own functions (bi_reorient.subgoal_step, bi_push.goal_step, ...),
+the ones its env steps, so neither can drift from training's; tests/test_envs.py checks the trackers step by
+step against the env fed the same object poses. Poses are task frame (x, y, z, yaw), metres and radians.
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bitouch_mjx.envs import bi_gather, bi_push
+from bitouch_mjx.envs import bi_gather, bi_lift, bi_push, bi_reorient
 
 
 # numpy twins of envs.geometry's wrap_angle, unit and mean_angle: the trackers run on the host in float64
@@ -102,14 +102,11 @@ class ReorientTracker(GoalTracker):
 
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
-        th_goal = info["goal_angle"] * info["subgoal"] / c.n_subgoals
-        at_goal = abs(_wrap(objects[0, 3] - th_goal)) < c.subgoal_tolerance_rad
-        last = info["subgoal"] >= c.n_subgoals
-        info["subgoal"] += int(at_goal and not last)
-        info["hold"] = info["hold"] + 1 if at_goal and last else 0
-        self.success = info["hold"] >= c.hold_steps
+        subgoal, hold, success = bi_reorient.subgoal_step(info["subgoal"], info["hold"], objects[0, 3],
+                                                          info["goal_angle"], c)
+        info["subgoal"], info["hold"], self.success = int(subgoal), int(hold), bool(success)
         drift = np.linalg.norm(objects[0, :2] - self.start_xy)
-        self.failed = (drift > c.max_drift_m or objects[0, 2] < 0.0) and not self.success
+        self.failed = bool(bi_reorient.episode_failed(objects[0, :3], self.start_xy, c)) and not self.success
         self.metrics = dict(translation_error_mm=1e3 * drift, success=float(self.success),
                             orientation_error_deg=float(np.rad2deg(abs(_wrap(objects[0, 3] - info["goal_angle"])))))
 
@@ -130,12 +127,11 @@ class PushTracker(GoalTracker):
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
         i = min(info["goal_index"], c.n_goals - 1)
-        reached = np.linalg.norm(self.goal_points[i] - objects[0, :2]) < c.goal_tolerance_m
-        info["goal_index"] += int(reached and info["goal_index"] < c.n_goals)
-        self.success = info["goal_index"] >= c.n_goals
+        goal_index, _, success = bi_push.goal_step(info["goal_index"], self.goal_points[i], objects[0, :2], c)
+        info["goal_index"], self.success = int(goal_index), bool(success)
         error = float(_path_distance(jnp.asarray(objects[0, :2], jnp.float32), info["path_kind"], info["path_param"],
                                      c.sine_period_m, (c.path_x_m[0], c.path_x_m[1] + 0.05)))
-        self.failed = error > c.max_path_error_m and not self.success
+        self.failed = bool(bi_push.off_path(error, c)) and not self.success
         self.errors.append(error)
         self.metrics = dict(trajectory_error_mm=1e3 * float(np.mean(self.errors)), success=float(self.success),
                             goals_reached=float(info["goal_index"]), sinusoidal_path=float(info["path_kind"]))
@@ -152,12 +148,9 @@ class LiftTracker(GoalTracker):
         objects = objects.copy()
         objects[:, 2] += self.z_offset
         c, info = self.config, self.info
-        z_goal = info["z0"] + c.goal_spacing_m * min(info["goal_index"], c.n_goals - 1)
-        reached = abs(objects[0, 2] - z_goal) < c.goal_tolerance_m
-        info["goal_index"] += int(reached and info["goal_index"] < c.n_goals)
-        self.success = info["goal_index"] >= c.n_goals
-        dropped = objects[0, 2] < tcp[:, 2].mean() - c.drop_lag_m or np.linalg.norm(objects[0, :2]) > 0.1
-        self.failed = dropped and not self.success
+        goal_index, _, success = bi_lift.goal_step(info["goal_index"], objects[0, 2], info["z0"], c)
+        info["goal_index"], self.success = int(goal_index), bool(success)
+        self.failed = bool(bi_lift.was_dropped(objects[0, :3], tcp[:, 2], c)) and not self.success
         self.metrics = dict(goal_reached=float(self.success), goals_reached=float(info["goal_index"]),
                             height_mm=1e3 * (objects[0, 2] - info["z0"]))
 
@@ -180,12 +173,13 @@ class GatherTracker(GoalTracker):
 
     def _advance(self, tcp, objects):
         c, info = self.config, self.info
-        if self.steps % c.gum_interval == 0:  # the env's t counts control steps from 1, as self.steps
-            ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
-            info["gum"] = self.line(*ends)
+        ends = objects[:, :2] if c.gum_line == "objects" else tcp[:, :2]
+        # The env's t counts control steps from 1, as self.steps.
+        info["gum"] = np.asarray(bi_gather.gum_update(jnp.asarray(info["gum"]), self.steps, jnp.asarray(ends),
+                                                      c.gum_interval, c.gum_points))
         distance = np.linalg.norm(objects[0, :2] - objects[1, :2])
-        self.success = distance < c.success_distance_m
-        self.failed = bool(np.any(objects[:, 2] < -0.05)) and not self.success
+        self.success = bool(bi_gather.gathered(distance, c))
+        self.failed = bool(bi_gather.fell_off(objects[:, 2])) and not self.success
         self.metrics = dict(success=float(self.success), distance_mm=1e3 * distance,
                             steps_to_success=float(self.steps if self.success else 0),
                             start_distance_mm=1e3 * self.start_distance)

@@ -128,11 +128,29 @@ def randomised_scales(config: ml_collections.ConfigDict) -> dict[str, tuple[floa
     return out
 
 
-class BiTouchEnv(Env):
+class TaskEnv(Env):
+    """The contract of every task env (the four tasks and any registered one): brax's Env API (reset, step,
+    observation_size, action_size) and what train, evaluate and the robot loop read of a task; defaults here.
+
+    obs: 'tactile' (2, H, W) images, 'proprio' (P,), and 'privileged' (Q,) when the critic has more.
+    """
+
+    config: ml_collections.ConfigDict  # the resolved task config: episode_length, ctrl_dt, reward_config, ...
+    eval_metrics: tuple[str, ...] = ()  # the task's paper table row; () = every metric the env logs
+    headline_metric: str = ""  # the progress bar's metric; "" = the first of the table row
+    eval_episodes: int = 0  # the paper's number of tests; 0 = evaluate's default
+    eval_groups: tuple[str, str] | None = None  # (by, metric): a table of `metric` for each value of `by`
+    eval_replaces: dict[str, str] = {}  # {training key: the key evaluation draws with instead}
+
+    def eval_reset(self, rng: jax.Array, episode_index) -> State:
+        """Episode `episode_index` of the task's evaluation protocol; default: a training reset."""
+        return self.reset(rng)
+
+
+class BiTouchEnv(TaskEnv):
     """Base env: the scene, the TCP controller, the tactile images and the instability guard."""
 
     task: str = ""
-    eval_metrics: tuple = ()  # the metric names of the task's paper table row
 
     def __init__(self, config: ml_collections.ConfigDict):
         self.config = config
@@ -206,7 +224,8 @@ class BiTouchEnv(Env):
         raise NotImplementedError
 
     def task_step(self, data: mjx.Data, info: dict, tcp) -> tuple:
-        """(reward, done, metrics, info) after a physics step; `tcp` = measured TCP poses, task frame."""
+        """(terms, done, metrics, info) after a physics step; `tcp` = measured TCP poses, task frame. `terms`:
+        the reward's raw terms, one per key of reward_config.scales that the step pays (see `reward`)."""
         raise NotImplementedError
 
     def goal_obs(self, info: dict) -> jax.Array:
@@ -218,6 +237,12 @@ class BiTouchEnv(Env):
         return data, info
 
     perturb_substeps = 0
+
+    def reward(self, terms: dict) -> jax.Array:
+        """The step's reward: each raw term times its reward_config.scales weight, summed. Every task's
+        reward goes through here; the terms are also logged as metrics, unscaled."""
+        scales = self.config.reward_config.scales
+        return sum(scales[k] * v for k, v in terms.items())
 
     def sample_dynamics(self, rng) -> dict[str, jax.Array]:
         """Per-episode domain-randomisation scales, one scalar per randomised quantity (none by default)."""
@@ -259,11 +284,11 @@ class BiTouchEnv(Env):
         tcp = self.measured_tcp(data)
         # task_step gives the metrics' structure; its info is a step taken, which the episode has not
         # (it advanced bi_gather's step counter and put the start pose in bi_push's trajectory error).
-        _, _, metrics, stepped = self.task_step(data, info, tcp)
+        terms, _, metrics, stepped = self.task_step(data, info, tcp)
         if jax.tree.structure(stepped) != jax.tree.structure(info):
             raise TypeError(f"{self.task}: task_step must keep reset_task's info keys: "
                             f"{sorted(info)} became {sorted(stepped)}")
-        metrics = jax.tree.map(jnp.zeros_like, metrics)
+        metrics = jax.tree.map(jnp.zeros_like, {**terms, **metrics})
         metrics["unstable"] = jnp.zeros(())
         obs = self._obs(data, info, tcp)
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
@@ -287,7 +312,8 @@ class BiTouchEnv(Env):
         # Warp's contact buffer is shared by all worlds (not vmapped): Data.where leaves it as it is.
         data = data.where(unstable, clean) if self._warp else clean
         tcp = self.measured_tcp(data)
-        reward, done, metrics, info = self.task_step(data, info, tcp)
+        terms, done, metrics, info = self.task_step(data, info, tcp)
+        reward, metrics = self.reward(terms), {**terms, **metrics}
         # The sanitised state is no measurement: an unstable step's task metrics stay at the last step's.
         metrics = {k: jnp.where(unstable, state.metrics[k], v) if k in state.metrics else v for k, v in metrics.items()}
         metrics["unstable"] = unstable.astype(jnp.float32)

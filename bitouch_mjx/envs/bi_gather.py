@@ -83,6 +83,22 @@ def gum_points(a, b, n: int):
     return a + t[:, None] * (b - a)
 
 
+def gum_update(points, t, line, interval: int, n: int):
+    """The goal-update mechanism (paper Sec. III-C-3): every `interval` steps (t counts control steps from 1)
+    the target line's n points are rebuilt on `line` (2, 2), its two end points; in between they stay."""
+    return jnp.where((t % interval) == 0, gum_points(line[0], line[1], n), points)
+
+
+def gathered(distance, config):
+    """The task's success: the cube centres closer than ε (success_distance_m)."""
+    return distance < config.success_distance_m
+
+
+def fell_off(z_objs):
+    """The episode's failure: a cube below the table top (task frame z = 0) by more than 50 mm."""
+    return jnp.any(z_objs < -0.05)
+
+
 def gum_subgoals(points, p_o):
     """Each cube's subgoal: the line point nearest to it among those still ahead of it (toward the other
     cube); the last point ahead is kept once a cube has passed them all."""
@@ -96,6 +112,13 @@ def gum_subgoals(points, p_o):
                           jnp.full_like(dist[1], jnp.inf).at[0].set(0.0)])
     score = jnp.where(ahead, dist, jnp.where(jnp.any(ahead, axis=1, keepdims=True), jnp.inf, fallback))
     return points[jnp.argmin(score, axis=1)]
+
+
+def objects_episodes_left(first: int, env_steps: int, num_envs: int, episode_length: int) -> int:
+    """gum_objects_episodes for a run resumed after `env_steps` steps of its own: the resumed envs count their
+    episodes from 0 again, so the rounds of episodes already trained (num_envs x episode_length steps each)
+    come off; rounded down, so no env gets fewer object-line episodes than asked."""
+    return max(0, first - max(env_steps, 0) // (num_envs * episode_length))
 
 
 ACTIONS = ("lateral", "forward")  # config `action`: the paper's, and forward speed with turn
@@ -232,31 +255,25 @@ class BiGather(BiTouchEnv):
         towards = p_o[::-1] - p_o
         towards = towards / jnp.maximum(jnp.linalg.norm(towards, axis=-1, keepdims=True), 1e-9)
         p_ctrl = p_o - (info["object"].size[:, 0])[:, None] * towards  # back face centre, on the line
-        reward, terms = bi_gather_reward(p_o, th_o, tcp[:, :2], tcp[:, 3], p_ctrl, c.reward_config.scales)
-        # GUM: rebuild the target line every gum_interval steps, then pull each cube to its subgoal.
+        _, terms = bi_gather_reward(p_o, th_o, tcp[:, :2], tcp[:, 3], p_ctrl, c.reward_config.scales)
         t = info["t"] + 1
-        line = self._line(p_o, tcp[:, :2], info)
-        rebuild = (t % c.gum_interval) == 0
-        gum = jnp.where(rebuild, gum_points(line[0], line[1], c.gum_points), info["gum"])
+        gum = gum_update(info["gum"], t, self._line(p_o, tcp[:, :2], info), c.gum_interval, c.gum_points)
         th_c = jnp.arctan2(gum[-1, 1] - gum[0, 1], gum[-1, 0] - gum[0, 0])
         th_line = jnp.stack([th_c, th_c + jnp.pi])
-        gum_r, gum_terms = bi_gather_gum_reward(p_o, nearest_face_angle(objs[:, 3], th_line), gum_subgoals(gum, p_o),
-                                                th_line, c.reward_config.scales)
-        if c.use_gum:
-            reward = reward + gum_r
+        _, gum_terms = bi_gather_gum_reward(p_o, nearest_face_angle(objs[:, 3], th_line), gum_subgoals(gum, p_o),
+                                            th_line, c.reward_config.scales)
         distance = jnp.linalg.norm(p_o[0] - p_o[1])
-        progress = info["gap_prev"] - distance
-        success = distance < c.success_distance_m
-        reward = reward + c.reward_config.scales.success * success + c.reward_config.scales.progress * progress
-        fell = jnp.any(objs[:, 2] < -0.05)
-        done = success | fell
+        success = gathered(distance, c)
+        # Eq. (4) with GUM, Eq. (3) without: the GUM terms are then logged, not paid.
+        terms.update(gum_terms if c.use_gum else {}, success=success.astype(jnp.float32),
+                     progress=info["gap_prev"] - distance)
+        done = success | fell_off(objs[:, 2])
         success_step = jnp.where((info["success_step"] < 0) & success, t.astype(jnp.float32), info["success_step"])
         info = dict(info, t=t, gum=gum, success_step=success_step, gap_prev=distance)
-        metrics = dict(terms, **gum_terms, progress=progress)
-        metrics.update(success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
+        metrics = dict(gum_terms, success=success.astype(jnp.float32), distance_mm=distance * 1000.0,
                        steps_to_success=jnp.where(success, t, 0).astype(jnp.float32),
                        perturbations=info["perturbations"],
                        scheduled_perturbations=info["perturb_count"].astype(jnp.float32),
                        line_angle_deg=jnp.rad2deg(wrap_angle(th_c)),
                        start_distance_mm=info["gap_start"] * 1000.0)
-        return reward, done, metrics, info
+        return terms, done, metrics, info

@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import ml_collections
 
 from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
-from bitouch_mjx.envs.bi_reorient import contact_points, tip_targets
-from bitouch_mjx.envs.geometry import cosine_distance, distance_progress
+from bitouch_mjx.envs.geometry import contact_points, cosine_distance, distance_progress, tip_targets
 from bitouch_mjx.models.scene import ObjectSpec
 
 
@@ -69,6 +68,26 @@ def long_axis_yaw(quat):
 
 
 # The defaults these keys had before they became the original's: a saved run's config that lacks a key was
+
+def goal_height(goal_index, z0, config):
+    """The height of goal `goal_index` (the last once all are reached): z0 plus goal_spacing_m per goal."""
+    return z0 + config.goal_spacing_m * jnp.minimum(goal_index, config.n_goals - 1)
+
+
+def goal_step(goal_index, z_obj, z0, config):
+    """One control step up the goal heights: (goal_index, reached, success). The object's centre within
+    goal_tolerance_m of the current goal's height moves on to the next; past the last (n_goals) it succeeded.
+    The env and the robot's goal tracker (deploy/goals.py) both step it."""
+    reached = jnp.abs(z_obj - goal_height(goal_index, z0, config)) < config.goal_tolerance_m
+    goal_index = goal_index + (reached & (goal_index < config.n_goals)).astype(jnp.int32)
+    return goal_index, reached, goal_index >= config.n_goals
+
+
+def was_dropped(p_obj, tcp_z, config):
+    """The episode's failure: the object (x, y, z, task frame) lags drop_lag_m below the TCPs' mean height
+    or has left them sideways (0.1 m). Not a height test alone: the table holds a dropped object at its start."""
+    return (p_obj[2] < jnp.mean(tcp_z) - config.drop_lag_m) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
+
 # trained with this value (ppo/checkpoint.run_env_overrides keeps a run's own values of these keys).
 FORMER_DEFAULTS = {"start_indentation_range_m": (-0.005, 0.005)}
 
@@ -107,8 +126,7 @@ class BiLift(BiTouchEnv):
         return pose, target, dict(goal_index=jnp.zeros((), jnp.int32), z0=half[2], p_prev=pose[0, :3])
 
     def goal_height(self, info):
-        i = jnp.minimum(info["goal_index"], self.config.n_goals - 1)
-        return info["z0"] + self.config.goal_spacing_m * i
+        return goal_height(info["goal_index"], info["z0"], self.config)
 
     def goal_obs(self, info):
         return jnp.array([self.goal_height(info), info["goal_index"] / self.config.n_goals])
@@ -122,21 +140,17 @@ class BiLift(BiTouchEnv):
         p_goal = jnp.array([0.0, 0.0, z_goal])
         length = info["object"].size[0, 1] * 2
         p_ctrl = contact_points(obj[:2], yaw, length, c.desired_indentation_m)
-        reward, terms = bi_lift_reward(p_goal, p_obj, tcp[:, 3], tip_targets(yaw), p_ctrl, tcp[:, :2],
-                                       c.reward_config.scales)
-        reached = jnp.abs(p_obj[2] - z_goal) < c.goal_tolerance_m
-        goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
-        success = goal_index >= c.n_goals
-        # Not a height test: the table plane holds a dropped object at its start height.
-        dropped = (p_obj[2] < jnp.mean(tcp[:, 2]) - c.drop_lag_m) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
+        _, terms = bi_lift_reward(p_goal, p_obj, tcp[:, 3], tip_targets(yaw), p_ctrl, tcp[:, :2],
+                                  c.reward_config.scales)
+        goal_index, reached, success = goal_step(info["goal_index"], p_obj[2], info["z0"], c)
+        dropped = was_dropped(p_obj, tcp[:, 2], c)
         # A drop hands back all the progress so far, or throwing the object up and out would pay.
         p_top = jnp.array([0.0, 0.0, info["z0"] + c.goal_spacing_m * (c.n_goals - 1)])
         p_end = jnp.where(dropped, jnp.array([0.0, 0.0, info["z0"]]), p_obj)
         terms["progress"] = distance_progress(p_top, info["p_prev"], p_end)
-        reward = reward + c.reward_config.scales.goal * reached + c.reward_config.scales.progress * terms["progress"]
+        terms["goal"] = reached.astype(jnp.float32)
         done = success | dropped
         info = dict(info, goal_index=goal_index, p_prev=p_obj)
-        metrics = dict(terms)
-        metrics.update(goal_reached=success.astype(jnp.float32), goals_reached=goal_index.astype(jnp.float32),
+        metrics = dict(goal_reached=success.astype(jnp.float32), goals_reached=goal_index.astype(jnp.float32),
                        height_mm=(p_obj[2] - info["z0"]) * 1000.0)
-        return reward, done, metrics, info
+        return terms, done, metrics, info

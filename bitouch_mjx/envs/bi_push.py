@@ -116,6 +116,20 @@ def distance_to_path(p, kind, param, period, x_range, n: int = 256):
 START_YAWS = ("zero", "path")
 
 # The defaults these keys had before they became the paper's (or the original's): a saved run's config that
+
+def goal_step(goal_index, p_goal, p_obj, config):
+    """One control step along the path's goals: (goal_index, reached, success). The bar's centre within
+    goal_tolerance_m of the current goal `p_goal` moves on to the next; past the last (n_goals) it succeeded.
+    The env and the robot's goal tracker (deploy/goals.py) both step it."""
+    reached = jnp.linalg.norm(p_goal - p_obj) < config.goal_tolerance_m
+    goal_index = goal_index + (reached & (goal_index < config.n_goals)).astype(jnp.int32)
+    return goal_index, reached, goal_index >= config.n_goals
+
+
+def off_path(error, config):
+    """The episode's failure: the bar further than max_path_error_m from its path."""
+    return error > config.max_path_error_m
+
 # lacks a key was trained with this value (ppo/checkpoint.run_env_overrides keeps a run's own values).
 FORMER_DEFAULTS = {"episode_length": 400, "start_yaw": "path", "start_goal_max": 6,
                    "reward_config.scales.path_approach": 300.0}
@@ -218,25 +232,20 @@ class BiPush(BiTouchEnv):
         i = jnp.minimum(info["goal_index"], c.n_goals - 1)
         # The bar is symmetric under half turns: measure its yaw as the face normal nearest the push.
         th_obj = nearest_face_angle(obj[3], goals_th[i], faces=2)
-        reward, terms = bi_push_reward(goals_p[i], p_obj, goals_th[i], th_obj, tcp[:, 3], c.reward_config.scales)
-        reached = jnp.linalg.norm(goals_p[i] - p_obj) < c.goal_tolerance_m
-        goal_index = info["goal_index"] + (reached & (info["goal_index"] < c.n_goals)).astype(jnp.int32)
-        success = goal_index >= c.n_goals
+        _, terms = bi_push_reward(goals_p[i], p_obj, goals_th[i], th_obj, tcp[:, 3], c.reward_config.scales)
+        goal_index, reached, success = goal_step(info["goal_index"], goals_p[i], p_obj, c)
         error = distance_to_path(p_obj, info["path_kind"], info["path_param"], c.sine_period_m,
                                  (c.path_x_m[0], c.path_x_m[1] + 0.05))
         terms["progress"] = distance_progress(goals_p[-1], info["p_prev"], p_obj)
         terms["path_error"] = -error
         terms["path_approach"] = info["error_prev"] - error
-        scales = c.reward_config.scales
-        reward = reward + scales.progress * terms["progress"] + scales.path_error * terms["path_error"] \
-            + scales.path_approach * terms["path_approach"] + scales.goal * reached
-        done = success | (error > c.max_path_error_m)
+        terms["goal"] = reached.astype(jnp.float32)
+        done = success | off_path(error, c)
         # The paper's trajectory error: the bar's mean distance from the path over the episode so far.
         error_sum, n = info["error_sum"] + error, info["error_steps"] + 1.0
         info = dict(info, goal_index=goal_index, p_prev=p_obj, error_prev=error, error_sum=error_sum,
                     error_steps=n)
-        metrics = dict(terms)
-        metrics.update(trajectory_error_mm=error_sum / n * 1000.0, path_error_mm=error * 1000.0,
+        metrics = dict(trajectory_error_mm=error_sum / n * 1000.0, path_error_mm=error * 1000.0,
                        goals_reached=goal_index.astype(jnp.float32),
                        success=success.astype(jnp.float32), sinusoidal_path=info["path_kind"].astype(jnp.float32))
-        return reward, done, metrics, info
+        return terms, done, metrics, info

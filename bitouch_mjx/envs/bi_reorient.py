@@ -8,7 +8,7 @@ import ml_collections
 import numpy as np
 
 from bitouch_mjx.envs.base import BiTouchEnv, ObjectParams, common_config
-from bitouch_mjx.envs.geometry import cosine_distance, unit, wrap_angle
+from bitouch_mjx.envs.geometry import contact_points, cosine_distance, tip_targets, wrap_angle
 from bitouch_mjx.models.scene import ObjectSpec
 
 
@@ -70,17 +70,22 @@ def rotation_progress(th_goal, th_prev, th_now):
     return jnp.abs(wrap_angle(th_goal - th_prev)) - jnp.abs(wrap_angle(th_goal - th_now))
 
 
-def tip_targets(th_obj):
-    """Sensor yaw that is normal to each end face: arm1 (at -y) looks along +y at rest, arm2 along -y.
-    The paper writes (-1)^i (π/2 + θ) in its own angle convention; here both point into the object."""
-    return jnp.stack([th_obj + jnp.pi / 2, th_obj - jnp.pi / 2])
+def subgoal_step(subgoal, hold, th_obj, goal_angle, config):
+    """One control step of the paper's subgoal curriculum: (subgoal, hold, success). Subgoal k of n is k/n of
+    the goal angle; it advances once the object's angle is within subgoal_tolerance_rad of it, and the last
+    must then hold for hold_steps. The env and the robot's goal tracker (deploy/goals.py) both step it."""
+    th_goal = goal_angle * subgoal / config.n_subgoals
+    at_goal = jnp.abs(wrap_angle(th_obj - th_goal)) < config.subgoal_tolerance_rad
+    last = subgoal >= config.n_subgoals
+    subgoal = jnp.where(at_goal & ~last, subgoal + 1, subgoal)
+    hold = jnp.where(at_goal & last, hold + 1, 0)
+    return subgoal, hold, hold >= config.hold_steps
 
 
-def contact_points(p_obj, th_obj, length, indentation):
-    """Desired contact points either side of the object: on its end faces, pressed in by `indentation`."""
-    half = length / 2 - indentation
-    axis = unit(th_obj + jnp.pi / 2)  # the object's long axis (its local y)
-    return jnp.stack([p_obj - half * axis, p_obj + half * axis])
+def episode_failed(p_obj, p_obj0, config):
+    """The object (x, y, z, task frame) has drifted more than max_drift_m from its start, or fallen off the
+    table (below its top, z = 0)."""
+    return (jnp.linalg.norm(p_obj[:2] - p_obj0) > config.max_drift_m) | (p_obj[2] < 0.0)
 
 
 # The defaults these keys had before they became the paper's: a saved run's config that lacks a key was
@@ -148,25 +153,19 @@ class BiReorient(BiTouchEnv):
         length = info["object"].size[0, 1] * 2
         p_ctrl = contact_points(p_obj, th_obj, length, info["indentation"])
         press = -self.core_deflection(data)[:, 0]
-        reward, terms = bi_reorient_reward(info["p_obj0"], p_obj, th_goal, th_obj, tcp[:, 3], tip_targets(th_obj),
-                                           p_ctrl, tcp[:, :2], press, c.max_indentation_m, c.reward_config.scales)
-        # Subgoals advance when reached; the last one must then hold for hold_steps.
-        at_goal = jnp.abs(wrap_angle(th_obj - th_goal)) < c.subgoal_tolerance_rad
-        last = info["subgoal"] >= c.n_subgoals
-        subgoal = jnp.where(at_goal & ~last, info["subgoal"] + 1, info["subgoal"])
-        hold = jnp.where(at_goal & last, info["hold"] + 1, 0)
-        success = hold >= c.hold_steps
+        _, terms = bi_reorient_reward(info["p_obj0"], p_obj, th_goal, th_obj, tcp[:, 3], tip_targets(th_obj),
+                                      p_ctrl, tcp[:, :2], press, c.max_indentation_m, c.reward_config.scales)
+        subgoal, hold, success = subgoal_step(info["subgoal"], info["hold"], th_obj, info["goal_angle"], c)
         drift = jnp.linalg.norm(p_obj - info["p_obj0"])
         terms["progress"] = rotation_progress(info["goal_angle"], info["th_prev"], th_obj)
-        reward = reward + c.reward_config.scales.progress * terms["progress"] + c.reward_config.scales.success * success
-        done = success | (drift > c.max_drift_m) | (obj[2] < 0.0)  # z: task frame, table top = 0
+        terms["success"] = success.astype(jnp.float32)
+        done = success | episode_failed(obj[:3], info["p_obj0"], c)
         info = dict(info, subgoal=subgoal, hold=hold, th_prev=th_obj)
-        metrics = dict(terms)
-        metrics.update(
+        metrics = dict(
             translation_error_mm=drift * 1000.0,
             orientation_error_deg=jnp.rad2deg(jnp.abs(wrap_angle(th_obj - info["goal_angle"]))),
             subgoal=subgoal.astype(jnp.float32),
             success=success.astype(jnp.float32),
             indentation_mm=jnp.max(press) * 1000.0,
         )
-        return reward, done, metrics, info
+        return terms, done, metrics, info

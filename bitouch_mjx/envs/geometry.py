@@ -38,3 +38,17 @@ def unit(angle):
 def distance_progress(goal, p_prev, p_now):
     """Metres moved towards `goal` between two steps (negative when moving away)."""
     return jnp.linalg.norm(goal - p_prev, axis=-1) - jnp.linalg.norm(goal - p_now, axis=-1)
+
+
+def tip_targets(th_obj):
+    """Sensor yaw that is normal to each end face of an object held between the two sensors (bi_reorient,
+    bi_lift): arm1 (at -y) looks along +y at rest, arm2 along -y.
+    The paper writes (-1)^i (π/2 + θ) in its own angle convention; here both point into the object."""
+    return jnp.stack([th_obj + jnp.pi / 2, th_obj - jnp.pi / 2])
+
+
+def contact_points(p_obj, th_obj, length, indentation):
+    """Desired contact points either side of the object: on its end faces, pressed in by `indentation`."""
+    half = length / 2 - indentation
+    axis = unit(th_obj + jnp.pi / 2)  # the object's long axis (its local y)
+    return jnp.stack([p_obj - half * axis, p_obj + half * axis])

@@ -13,8 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
 
+from bitouch_mjx import envs
 from bitouch_mjx.envs import wrappers
-from bitouch_mjx.ppo import registry
+
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +70,7 @@ def batch(task: str, num_envs: int, overrides: dict) -> Batch:
 
 def _build(task: str, num_envs: int, overrides: dict) -> Batch:
     # worlds: the batch sizes MuJoCo Warp's contact buffer under impl=warp, as train and evaluate do.
-    env = registry.make(task, worlds=num_envs, **overrides)
+    env = envs.make(task, worlds=num_envs, **overrides)
     return Batch(task, num_envs, env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)),
                  jax.jit(merge_states), jax.jit(jax.vmap(jax.random.PRNGKey)))
 

@@ -5,7 +5,6 @@
     driver      train(task, ppo_config, env_overrides, logdir, progress_fn) around brax's ppo.train
     checkpoint  Orbax params + JSON config; load / load_policy rebuild the network from the config
     evaluation  deterministic episodes, the task's table row (markdown / JSON), video frames
-    registry    where tasks are found: bitouch_mjx.envs plus register() (tests' fake env)
     compat      the jax shim brax 0.14.2 needs (device_put_replicated), applied by driver on import
     cli         one-line errors (exit 2) and --set handling shared by train / evaluate / bench
 

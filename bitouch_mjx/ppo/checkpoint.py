@@ -159,6 +159,15 @@ def _same(a: Any, b: Any) -> bool:
     return as_list(a) == as_list(b)
 
 
+def start_step(run_config: dict) -> int:
+    """The step a run started at: its config's start_step, else (a run written before that key existed) the
+    name of the checkpoint it resumed from."""
+    if "start_step" in run_config:
+        return int(run_config["start_step"])
+    name = Path(run_config.get("resumed_from") or "").name
+    return int(name) if name.isdigit() else 0
+
+
 def check_logdir(logdir: str | Path, restored_step: int | None) -> None:
     """Refuse a logdir whose files a run would mix with its own: a checkpoint itself, a run's dir holding
     checkpoints when not resuming, or (a fork from an earlier checkpoint) checkpoints past the restored

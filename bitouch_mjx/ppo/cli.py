@@ -144,9 +144,10 @@ def env_overrides(task: str, settings: Iterable[tuple[str, str]], base: dict[str
     """`--set` pairs for the env (KEY or env.KEY, dotted for nested sections) on top of `base`, typed by the
     task's defaults and resolved as train resolves them: the overrides to pass to make(). Raises UsageError
     or driver.ConfigError for an unknown key or a bad value."""
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver, registry
+    from bitouch_mjx import envs
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver
 
-    env_default = registry.default_config(task)
+    env_default = envs.default_config(task)
     overrides = dict(base or {})
     for key, raw in settings:
         if key == HELP_KEY:

@@ -35,7 +35,7 @@ from brax.training.agents.ppo import train as brax_ppo
 
 from bitouch_mjx import envs
 from bitouch_mjx.envs.wrappers import wrap_for_training
-from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, evaluation, networks, registry
+from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, evaluation, networks
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
 
 
@@ -117,7 +117,7 @@ class UnusedEvalEnv(Env):
 
 def eval_metric_names(env) -> tuple[str, ...]:
     """The metrics of the task's paper table row: env.eval_metrics, else every metric of the env."""
-    names = getattr(env, "eval_metrics", None)
+    names = env.eval_metrics
     if names:
         return tuple(names)
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
@@ -125,7 +125,7 @@ def eval_metric_names(env) -> tuple[str, ...]:
 
 
 def headline_metric(env) -> str | None:
-    name = getattr(env, "headline_metric", None)
+    name = env.headline_metric
     if name:
         return name
     names = eval_metric_names(env)
@@ -196,9 +196,9 @@ def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
     and passed to make() as their top-level section.
     """
     try:
-        env_cfg = registry.default_config(task)
+        env_cfg = envs.default_config(task)
     except KeyError:
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(registry.task_names()) or '(none)'}")
+        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
     env_cfg = ml_collections.ConfigDict(env_cfg.to_dict())
     merged = {**ppo_cfg.env.to_dict(), **dict(env_overrides or {})}
     touched: list[str] = []
@@ -241,14 +241,14 @@ def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds:
     if int(out.get("warp_naconmax", 0)) > 0:
         per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
         return dict(out, warp_naconmax=per_world * max(int(to_worlds), 1))
-    return registry.warp_sized(out, to_worlds)
+    return envs.warp_sized(out, to_worlds)
 
 
 def _make_env(task: str, overrides: Mapping[str, Any]):
-    if task not in registry.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(registry.task_names()) or '(none)'}")
+    if task not in envs.task_names():
+        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
     try:
-        return registry.make(task, **overrides)
+        return envs.make(task, **overrides)
     except (KeyError, ValueError, TypeError) as e:  # e.g. an image_mode the renderer does not know
         raise ConfigError(f"cannot build env {task} with {dict(overrides)}: {e}") from None
 
@@ -273,8 +273,8 @@ def prepare_run(task: str, ppo_cfg: ml_collections.ConfigDict | None = None,
     Returns (ppo config, env overrides for make(), full env config, checkpoint to resume or None).
     With `env` given (already built), env_overrides must be empty and its config is taken as is.
     """
-    if env is None and task not in registry.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(registry.task_names()) or '(none)'}")
+    if env is None and task not in envs.task_names():
+        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
     ppo_cfg = ppo_cfg if ppo_cfg is not None else ppo_config_lib.ppo_config(task)
     check_config(ppo_cfg)
     restored = None
@@ -294,9 +294,7 @@ def prepare_run(task: str, ppo_cfg: ml_collections.ConfigDict | None = None,
     if env is not None:
         if env_overrides:
             raise ConfigError("env_overrides cannot be applied to an env object that is passed in")
-        env_cfg = getattr(env, "config", None)
-        env_config = env_cfg.to_dict() if hasattr(env_cfg, "to_dict") else dict(env_cfg or {})
-        return ppo_cfg, {}, env_config, restored
+        return ppo_cfg, {}, env.config.to_dict(), restored
     overrides, env_config = build_env_config(task, ppo_cfg, env_overrides)
     return ppo_cfg, overrides, env_config, restored
 
@@ -315,7 +313,7 @@ def train(task: str,
     ppo_config: a config.ppo_config(...) (default: the task's 'cpu' preset). env_overrides: env config keys
     (dotted for nested ones) on top of the preset's `env` section. logdir: where config.json, tensorboard
     events and checkpoints go (None: nothing is written). progress_fn(step, scalars): called with every
-    batch of scalars logged. env: an environment object to use instead of registry.make(task, ...).
+    batch of scalars logged. env: an environment object to use instead of envs.make(task, ...).
     restore_from: a checkpoint or run dir to start from (params and normalizer; steps continue from it).
     """
     ppo_cfg, overrides, env_config, restored = prepare_run(task, ppo_config, env_overrides, restore_from, env)
@@ -328,7 +326,7 @@ def train(task: str,
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
     env_metrics = tuple(reset_shape.metrics.keys()) + (NONFINITE_METRIC,)
     headline = headline_metric(env)
-    episode_length = int(getattr(getattr(env, "config", None), "episode_length", 0) or env_config.get("episode_length", 0))
+    episode_length = int(env.config.episode_length)
     if episode_length <= 0:
         raise ConfigError("the env config has no positive episode_length")
 
@@ -459,10 +457,9 @@ def train(task: str,
 
 def _warp_buffer(env) -> int | None:
     """MuJoCo Warp's contact buffer (all worlds of one device) the env was built with; None off Warp."""
-    config = getattr(env, "config", None)
-    if getattr(config, "impl", None) != "warp":
+    if env.config.get("impl") != "warp":
         return None
-    return int(config.warp_naconmax)
+    return int(env.config.warp_naconmax)
 
 
 def versions() -> dict[str, str]:

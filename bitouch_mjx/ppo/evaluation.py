@@ -74,10 +74,7 @@ def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric
              record: bool):
     """Pure: N = len(keys) deterministic episodes; returns final metrics, rewards, lengths, env-0 states."""
     n = keys.shape[0]
-    if hasattr(env, "eval_reset"):
-        state = jax.vmap(env.eval_reset)(keys, jnp.arange(n))
-    else:
-        state = jax.vmap(env.reset)(keys)
+    state = jax.vmap(env.eval_reset)(keys, jnp.arange(n))
     step = jax.vmap(env.step)
     # "unstable" (the envs' flag of a sanitised physics step) is always kept: such an episode was cut short.
     names = tuple(m for m in dict.fromkeys((*metric_names, UNSTABLE)) if m in state.metrics)
@@ -117,7 +114,7 @@ class EpisodeRunner:
         self.num_episodes = int(num_episodes)
         self.episode_length = int(episode_length)
         if metric_names is None:
-            metric_names = getattr(env, "eval_metrics", None) or tuple(
+            metric_names = env.eval_metrics or tuple(
                 jax.eval_shape(env.reset, jax.random.PRNGKey(0)).metrics.keys())
         self.metric_names = tuple(metric_names)
         self.record = record
@@ -227,12 +224,9 @@ def scene_render_fn(env, height: int = 240, width: int = 320) -> Callable | None
     def render(states):
         import mujoco  # MuJoCo picks its GL backend at import: set MUJOCO_GL=egl before (evaluate.py does)
 
-        try:
-            from bitouch_mjx.render import scene_camera
+        from bitouch_mjx.models.scene import scene_camera
 
-            camera = scene_camera()
-        except ImportError:
-            camera = -1
+        camera = scene_camera()
         model, _ = env.to_mujoco(states[0])
         frames = []
         with mujoco.Renderer(model, height=height, width=width) as renderer:
