@@ -201,8 +201,19 @@ def resolve(path: str | Path) -> Path:
 
 def save_arrays(path: Path, tree: Any) -> None:
     """A pytree of arrays (Flax params, normaliser state) as an Orbax checkpoint of numpy arrays at `path`."""
-    ocp.PyTreeCheckpointer().save(path, jax.tree_util.tree_map(
-        np.asarray, flax.serialization.to_state_dict(jax.device_get(tree))))
+    with _local_checkpointer() as checkpointer:
+        checkpointer.save(path, jax.tree_util.tree_map(
+            np.asarray, flax.serialization.to_state_dict(jax.device_get(tree))))
+
+
+def _local_checkpointer() -> ocp.Checkpointer:
+    """Orbax's PyTree checkpointer for this process alone. By default Orbax waits at a barrier for every
+    process of a distributed run, but process 0 alone saves (brax calls policy_params_fn there) and each
+    process reads on its own, so the default would wait forever."""
+    me = jax.process_index()
+    options = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+    return ocp.Checkpointer(ocp.PyTreeCheckpointHandler(multiprocessing_options=options),
+                            multiprocessing_options=options)
 
 
 def restore_arrays(params_dir: Path):
@@ -217,7 +228,7 @@ def restore_arrays(params_dir: Path):
     abandoned = _AbandonedReads(str(Path(params_dir).resolve()))
     logging.getLogger("asyncio").addFilter(abandoned)
     try:
-        with ocp.PyTreeCheckpointer() as checkpointer:
+        with _local_checkpointer() as checkpointer:
             restored = _restore(checkpointer, params_dir)
     finally:
         absl_logger.setLevel(level)
