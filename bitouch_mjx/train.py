@@ -5,6 +5,7 @@
     python -m bitouch_mjx.train --task bi_lift --num-envs 64 --image-size 64 --set learning_rate=1e-3
     python -m bitouch_mjx.train --logdir runs/x --resume          # continue runs/x from its latest checkpoint
     python -m bitouch_mjx.train --resume policies/bi_lift         # fine-tune a shipped policy in a new run dir
+    srun python -m bitouch_mjx.train --distributed --preset full  # one process per GPU (docs/distributed.md)
 
 The run's config.json, tensorboard events and checkpoints go to --logdir (default runs/TASK-DATE-TIME).
 Any PPO config key (see bitouch_mjx/ppo/config.py; nested ones dotted, e.g. network.tactile_feature_size)
@@ -18,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from bitouch_mjx.ppo import cli
+from bitouch_mjx.ppo import cli, distributed
 
 PROG = "python -m bitouch_mjx.train"
 DEFAULT_TASK = "bi_reorient"
@@ -47,11 +48,16 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
                    help="any PPO or env config key; repeatable")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    distributed.add_arguments(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        distributed.initialize(args)  # before anything touches a device
+    except cli.UsageError as e:
+        return cli.fail(PROG, str(e))
     with cli.quiet_stdout():
         from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, registry
     cli.use_compilation_cache()
@@ -127,8 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     planned = driver.planned_env_steps(ppo_cfg)
     if planned != ppo_cfg.num_timesteps:  # a resumed run keeps its num_evals, so this can be far off
         steps += f" (brax runs {planned:,}: whole training steps in each epoch; --set num_evals sets the epochs)"
-    print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, "
-          f"{driver.devices_to_use(ppo_cfg)} device(s) ({_backend()}), logdir {logdir}", flush=True)
+    if distributed.is_primary():
+        print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, {driver.devices_to_use(ppo_cfg)} "
+              f"device(s){distributed.in_each_process()} ({_backend()}), logdir {logdir}", flush=True)
     try:
         result = driver.train(args.task, ppo_cfg, env_overrides, logdir, restore_from=restore_from,
                               show_progress=not args.no_progress)
@@ -140,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         size = env_overrides.get("image_size", ppo_cfg.env.get("image_size", env_default.get("image_size")))
         return cli.fail(PROG, f"out of device memory with {ppo_cfg.num_envs} envs and {size}² tactile images "
                               f"(an H100 trains 8192 envs at 64², not at 128²); lower --num-envs or --image-size")
+    if not distributed.is_primary():
+        return 0  # process 0 reports the run
     steady = (f", {result.env_steps_per_s_after_first_epoch:,.0f} after the first epoch"
               if result.env_steps_per_s_after_first_epoch else "")
     if result.stopped_by_time_limit:

@@ -8,6 +8,7 @@
     registry    where tasks are found: bitouch_mjx.envs plus register() (tests' fake env)
     compat      the jax shim brax 0.14.2 needs (device_put_replicated), applied by driver on import
     cli         one-line errors (exit 2) and --set handling shared by train / evaluate / bench
+    distributed train as several processes (hosts, GPUs) on JAX's distributed runtime
 
 Nothing is imported here; import the submodule you need.
 """

@@ -7,7 +7,8 @@ What it adds to `brax.training.agents.ppo.train`:
   never normalises the images (networks.agent_observation), and a per-episode metrics wrapper that logs
   the task metrics' final values (e.g. success at the end of the episode) rather than brax's sums, and an
   auto-reset that starts each new episode from a fresh reset (brax's replays the first one);
-- every local device (brax pmaps over them); num_envs must divide by their number;
+- every device of every process (brax pmaps over them; distributed.py starts several processes); num_envs
+  must divide by their number, and process 0 alone writes the run directory and shows the progress bar;
 - a progress bar (ETA, reward, headline metric), tensorboardX scalars (every metric, env steps/s measured
   as steps / wall clock, not brax's training/sps), Orbax checkpoints and the run config as JSON;
 - resume from a checkpoint: brax 0.14.2 restores (normalizer, policy, value) params through
@@ -35,7 +36,7 @@ from brax.training.agents.ppo import train as brax_ppo
 
 from bitouch_mjx import envs
 from bitouch_mjx.envs.wrappers import wrap_for_training
-from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, evaluation, networks, registry
+from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, distributed, evaluation, networks, registry
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
 
 
@@ -161,9 +162,11 @@ def check_config(cfg: ml_collections.ConfigDict) -> None:
     if (int(cfg.num_eval_episodes) < 0 or int(cfg.max_devices) < 0 or int(cfg.num_resets_per_eval) < 0
             or float(cfg.get("max_minutes", 0.0)) < 0):
         raise ConfigError("num-eval-episodes, max-devices, num-resets-per-eval and max-minutes must not be negative")
-    ndev = devices_to_use(cfg)
+    ndev = devices_to_use(cfg) * jax.process_count()  # brax splits envs and batches over every process's devices
+    devices = (f"{ndev} local devices" if jax.process_count() == 1
+               else f"{ndev} devices of {jax.process_count()} processes")
     if cfg.num_envs % ndev:
-        raise ConfigError(f"num-envs {cfg.num_envs} is not divisible by the {ndev} local devices "
+        raise ConfigError(f"num-envs {cfg.num_envs} is not divisible by the {devices} "
                           f"({jax.default_backend()}); use a multiple of {ndev}")
     if (cfg.batch_size * cfg.num_minibatches) % cfg.num_envs:
         hint = (f" (e.g. --set num_minibatches={cfg.num_envs // cfg.batch_size})"
@@ -171,7 +174,10 @@ def check_config(cfg: ml_collections.ConfigDict) -> None:
         raise ConfigError(f"batch_size x num_minibatches = {cfg.batch_size * cfg.num_minibatches} must be a "
                           f"multiple of num-envs {cfg.num_envs}{hint}")
     if cfg.batch_size % ndev:
-        raise ConfigError(f"batch_size {cfg.batch_size} is not divisible by the {ndev} local devices")
+        raise ConfigError(f"batch_size {cfg.batch_size} is not divisible by the {devices}")
+    if jax.process_count() > 1 and float(cfg.get("max_minutes", 0.0)) > 0:
+        # brax reports progress to process 0 alone: the others would wait for it in the next epoch forever.
+        raise ConfigError("max-minutes would stop process 0 alone; it cannot be used with several processes")
     for key in ("learning_rate", "discounting", "gae_lambda", "clipping_epsilon"):
         if not float(cfg[key]) > 0:
             raise ConfigError(f"{key} must be positive, got {cfg[key]}")
@@ -319,9 +325,11 @@ def train(task: str,
     restore_from: a checkpoint or run dir to start from (params and normalizer; steps continue from it).
     """
     ppo_cfg, overrides, env_config, restored = prepare_run(task, ppo_config, env_overrides, restore_from, env)
+    if not distributed.is_primary():  # brax logs and calls back on process 0 alone: the others write nothing
+        logdir, progress_fn, show_progress = None, None, False
     env_given = env is not None
     ndev = devices_to_use(ppo_cfg)
-    worlds = int(ppo_cfg.num_envs) // ndev
+    worlds = int(ppo_cfg.num_envs) // (ndev * jax.process_count())  # per device
     if not env_given:
         env = _make_env(task, warp_contacts_for(overrides, worlds, worlds))
     final_metrics = eval_metric_names(env)
@@ -355,6 +363,7 @@ def train(task: str,
         eval_metrics=list(final_metrics),
         headline_metric=headline,
         devices=ndev,
+        processes=jax.process_count(),
         backend=jax.default_backend(),
         resumed_from=str(restored.path) if restored is not None else None,
         start_step=step_offset,
@@ -388,7 +397,7 @@ def train(task: str,
         if int(ppo_cfg.num_eval_episodes) > 0:
             if not eval_runner:
                 episodes = int(ppo_cfg.num_eval_episodes)
-                eval_overrides = warp_contacts_for(overrides, int(ppo_cfg.num_envs) // ndev, episodes)
+                eval_overrides = warp_contacts_for(overrides, worlds, episodes)
                 eval_env = env if env_given or eval_overrides == overrides else _make_env(task, eval_overrides)
                 eval_runner.append(evaluation.EpisodeRunner(eval_env, episodes, episode_length,
                                                             metric_names=final_metrics, make_policy=make_policy))
@@ -438,7 +447,8 @@ def train(task: str,
     finally:
         reporter.close()
     wall = time.time() - start
-    steps = reporter.last_epoch_step
+    # The others ran the same epochs, which brax reports to process 0 alone (and max_minutes is refused there).
+    steps = reporter.last_epoch_step if distributed.is_primary() else planned_env_steps(ppo_cfg)
     steady = None
     if reporter.first_epoch_end is not None and steps > reporter.first_epoch_end[1]:
         t1, s1 = reporter.first_epoch_end
@@ -448,7 +458,8 @@ def train(task: str,
         (logdir / "train_summary.json").write_text(json.dumps(_jsonable(dict(
             env_steps=steps, total_env_steps=step_offset + steps, wall_clock_s=wall,
             env_steps_per_s=steps / wall if wall > 0 else None,
-            env_steps_per_s_after_first_epoch=steady, devices=ndev, backend=jax.default_backend(),
+            env_steps_per_s_after_first_epoch=steady, devices=ndev, processes=jax.process_count(),
+            backend=jax.default_backend(),
             warp_naconmax=_warp_buffer(env),  # config.json keeps 0 (sized per batch); this is what ran
             stopped_by_time_limit=stopped, checkpoint=str(last_ckpt[-1]) if last_ckpt else None, last_scalars=summary)), indent=2, sort_keys=True))
     return TrainResult(logdir=logdir, checkpoint=last_ckpt[-1] if last_ckpt else None, make_policy=make_policy,
