@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import cli, driver, evaluation
+from bitouch_mjx.ppo import cli, evaluation, resolve
 
 
 def main():
@@ -30,7 +30,7 @@ def main():
     args = p.parse_args()
     try:  # typed and resolved as evaluate's --set (dotted keys such as reward_config.scales.progress too)
         overrides = cli.env_overrides(args.task, args.settings)
-    except (cli.UsageError, driver.ConfigError) as e:
+    except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     env = envs.make(args.task, worlds=args.episodes, image_size=args.image_size, **overrides)
     runner = evaluation.EpisodeRunner(env, args.episodes, env.config.episode_length)

@@ -22,7 +22,7 @@ import numpy as np
 
 from bitouch_mjx.envs.geometry import wrap_angle
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import cli, driver
+from bitouch_mjx.ppo import cli, resolve
 
 
 def main():
@@ -42,7 +42,7 @@ def main():
         p.error("--proprio-only steers: it goes with --action steer")
     try:
         overrides = cli.env_overrides("bi_gather", args.settings, {"action": "forward"} if args.action == "steer" else {})
-    except (cli.UsageError, driver.ConfigError) as e:
+    except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     overrides = {"tactile_enabled": False, **overrides}  # the script steers by the true state
     if args.episodes is None:

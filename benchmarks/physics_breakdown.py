@@ -38,7 +38,7 @@ from mujoco import mjx
 from bitouch_mjx.models import scene
 from bitouch_mjx.models.sim import physics_steps
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import cli, driver
+from bitouch_mjx.ppo import cli, resolve
 
 
 def variants(cfg: scene.SceneConfig) -> dict:
@@ -105,7 +105,7 @@ def main() -> None:
     args = p.parse_args()
     try:
         overrides = cli.env_overrides(args.task, args.settings, {"tactile_enabled": False})
-    except (cli.UsageError, driver.ConfigError) as e:
+    except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     env = envs.make(args.task, worlds=args.num_envs, **overrides)
     chosen = variants(env.scene_config)

@@ -20,7 +20,7 @@ import numpy as np
 from bitouch_mjx.envs.bi_push import PATH_KINDS, path_y
 from bitouch_mjx.envs.geometry import mean_angle, nearest_face_angle, unit, wrap_angle
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import cli, driver
+from bitouch_mjx.ppo import cli, resolve
 
 
 def main():
@@ -39,7 +39,7 @@ def main():
         p.error("--look-ahead must be positive")
     try:
         overrides = cli.env_overrides("bi_push", args.settings)
-    except (cli.UsageError, driver.ConfigError) as e:
+    except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     overrides = {"tactile_enabled": False, **overrides}
     env = envs.make("bi_push", **overrides)

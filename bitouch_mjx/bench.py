@@ -107,7 +107,7 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
 
 
 def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | None, overrides: dict) -> dict:
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver, resolve
 
     cfg = ppo_config_lib.ppo_config(task, preset)
     if num_envs is not None:
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         from bitouch_mjx import envs
-        from bitouch_mjx.ppo import driver
+        from bitouch_mjx.ppo import driver, resolve
     cli.use_compilation_cache()
 
     tasks = tuple(envs.task_names())
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         except cli.SettingsHelp as e:
             print(f"{task}: {e}")
             return 0
-        except (cli.UsageError, driver.ConfigError) as e:
+        except (cli.UsageError, resolve.ConfigError) as e:
             return cli.fail(PROG, f"{task}: {e}")
     for task in chosen:
         default, base = bases[task]

@@ -49,7 +49,7 @@ def replaced_key_notes(env, set_keys) -> list[str]:
 
 def eval_overrides(run_config: dict, settings, nominal: bool = False) -> dict:
     """The env overrides that evaluate uses for a run: the training run's (checkpoint.run_env_overrides; less
-    its randomisation when `nominal`), then the `--set` pairs. Raises cli.UsageError or driver.ConfigError
+    its randomisation when `nominal`), then the `--set` pairs. Raises cli.UsageError or resolve.ConfigError
     for a bad key or value."""
     from bitouch_mjx.ppo import checkpoint
 
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         import numpy as np
 
         from bitouch_mjx import envs
-        from bitouch_mjx.ppo import checkpoint, driver, evaluation
+        from bitouch_mjx.ppo import agent_env, checkpoint, evaluation, resolve
     cli.use_compilation_cache()
 
     try:
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     except cli.SettingsHelp as e:
         print(str(e))
         return 0
-    except (cli.UsageError, driver.ConfigError) as e:
+    except (cli.UsageError, resolve.ConfigError) as e:
         return cli.fail(PROG, str(e))
 
     episodes = args.episodes or int(env.eval_episodes or DEFAULT_EPISODES)
@@ -99,12 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     if "warp_naconmax" not in set_keys or not int(overrides.get("warp_naconmax", 0) or 0):
         # The training run's contacts per world (its worlds per device), for one world per episode here.
         worlds = int(ckpt.config["ppo"]["num_envs"]) // max(int(ckpt.config.get("devices", 1)), 1)
-        scaled = driver.warp_contacts_for(overrides, worlds, episodes)
+        scaled = resolve.warp_contacts_for(overrides, worlds, episodes)
         if scaled != overrides:
             overrides = scaled
             env = envs.make(task, **overrides)
     episode_length = int(env.config.episode_length)
-    metric_names = driver.eval_metric_names(env)
+    metric_names = agent_env.eval_metric_names(env)
     from brax.training.agents.ppo import networks as ppo_networks
 
     runner = evaluation.EpisodeRunner(env, episodes, episode_length, metric_names=metric_names,

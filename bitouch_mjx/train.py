@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         return cli.fail(PROG, str(e))
     with cli.quiet_stdout():
         from bitouch_mjx import envs
-        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver
+        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, resolve
     cli.use_compilation_cache()
 
     try:
@@ -123,24 +123,24 @@ def main(argv: list[str] | None = None) -> int:
         except checkpoint.CheckpointError as e:
             raise cli.UsageError(str(e)) from None
         # Everything that can be checked before building the env (nothing is written before this passes).
-        driver.prepare_run(args.task, ppo_cfg, env_overrides, None)
+        resolve.prepare_run(args.task, ppo_cfg, env_overrides, None)
     except cli.SettingsHelp as e:
         print(str(e))
         return 0
-    except (cli.UsageError, driver.ConfigError) as e:
+    except (cli.UsageError, resolve.ConfigError) as e:
         return cli.fail(PROG, str(e))
 
     steps = f"{ppo_cfg.num_timesteps:,} steps"
-    planned = driver.planned_env_steps(ppo_cfg)
+    planned = resolve.planned_env_steps(ppo_cfg)
     if planned != ppo_cfg.num_timesteps:  # a resumed run keeps its num_evals, so this can be far off
         steps += f" (brax runs {planned:,}: whole training steps in each epoch; --set num_evals sets the epochs)"
     if distributed.is_primary():
-        print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, {driver.devices_to_use(ppo_cfg)} "
+        print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, {resolve.devices_to_use(ppo_cfg)} "
               f"device(s){distributed.in_each_process()} ({_backend()}), logdir {logdir}", flush=True)
     try:
         result = driver.train(args.task, ppo_cfg, env_overrides, logdir, restore_from=restore_from,
                               show_progress=not args.no_progress)
-    except driver.ConfigError as e:
+    except resolve.ConfigError as e:
         return cli.fail(PROG, str(e))
     except Exception as e:  # XLA's out-of-memory error has no class of its own to catch
         if "RESOURCE_EXHAUSTED" not in str(e):

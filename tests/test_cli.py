@@ -142,14 +142,14 @@ def test_train_refuses_a_checkpoint_as_logdir_and_a_fork_into_its_own_run(tmp_pa
 
 
 def test_train_resumes_a_lone_checkpoint_into_a_new_run_dir_with_its_task(tmp_path, capsys, monkeypatch):
-    from bitouch_mjx.ppo import driver
+    from bitouch_mjx.ppo import driver, resolve
 
     lone = _fake_checkpoint(tmp_path / "policy", 5000)
     seen = []
 
     def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
         seen.append((task, Path(logdir), kw["restore_from"]))
-        raise driver.ConfigError("stop here")
+        raise resolve.ConfigError("stop here")
 
     monkeypatch.setattr(driver, "train", fake_train)
     monkeypatch.chdir(tmp_path)
@@ -162,10 +162,10 @@ def test_train_resumes_a_lone_checkpoint_into_a_new_run_dir_with_its_task(tmp_pa
 
 @pytest.mark.parametrize("extra", [0, 1], ids=["whole-epochs", "one-step-over"])
 def test_train_says_how_many_steps_brax_will_run_when_it_rounds_up(extra, tmp_path, capsys, monkeypatch):
-    from bitouch_mjx.ppo import config, driver
+    from bitouch_mjx.ppo import config, driver, resolve
 
     def fake_train(*args, **kw):
-        raise driver.ConfigError("stop here")
+        raise resolve.ConfigError("stop here")
 
     cfg = config.ppo_config(fake_env.FAKE_TASK)
     epochs = cfg.num_evals - 1
@@ -183,7 +183,7 @@ def test_train_says_how_many_steps_brax_will_run_when_it_rounds_up(extra, tmp_pa
 
 def test_an_older_run_keeps_the_observation_it_was_trained_with_after_the_default_changed(tmp_path, capsys,
                                                                                             monkeypatch):
-    from bitouch_mjx.ppo import driver
+    from bitouch_mjx.ppo import driver, resolve
 
     # A bi_push run from before the goal in the TCP pair's frame became the default: its overrides do not
     # name the key, its saved env config says it was off. Evaluation and a resumed run keep it off.
@@ -198,7 +198,7 @@ def test_an_older_run_keeps_the_observation_it_was_trained_with_after_the_defaul
 
     def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
         seen.append(env_overrides)
-        raise driver.ConfigError("stop here")
+        raise resolve.ConfigError("stop here")
 
     monkeypatch.setattr(driver, "train", fake_train)
     code, _ = _run_in_process(train.main, ["--resume", str(lone), "--logdir", str(tmp_path / "run"),
@@ -220,7 +220,7 @@ def test_a_broken_checkpoint_config_is_one_line_for_train_and_evaluate(text, tmp
 
 
 def test_train_out_of_device_memory_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
-    from bitouch_mjx.ppo import driver
+    from bitouch_mjx.ppo import driver, resolve
 
     def oom(*args, **kwargs):
         raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 93.21GiB")
@@ -284,13 +284,13 @@ def test_the_real_processes_exit_2_with_one_line_and_no_traceback(argv):
 
 
 def test_a_nested_env_key_reaches_make_as_its_whole_section():
-    from bitouch_mjx.ppo import cli, config, driver
+    from bitouch_mjx.ppo import cli, config, resolve
 
     cfg = config.ppo_config(fake_env.FAKE_TASK)
     env_default = fake_env.default_config()
     env_settings = cli.split_settings([("reward_config.scales.distance", "2.5"), ("learning_rate", "1e-3")],
                                       cfg, env_default)
-    overrides, _ = driver.build_env_config(fake_env.FAKE_TASK, cfg, cli.coerce_env_settings(env_settings, env_default))
+    overrides, _ = resolve.build_env_config(fake_env.FAKE_TASK, cfg, cli.coerce_env_settings(env_settings, env_default))
     assert cfg.learning_rate == 1e-3
     assert overrides["reward_config"] == {"scales": {"distance": 2.5}}
     assert fake_env.FakeTouchEnv(**overrides).config.reward_config.scales.distance == 2.5

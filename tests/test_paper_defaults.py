@@ -193,9 +193,9 @@ def test_the_default_reward_is_the_papers_terms_plus_progress_shaping(task):
 
 @pytest.mark.parametrize("task", envs.TASKS)
 def test_the_paper_preset_trains_on_the_papers_reward_terms_alone(task):
-    from bitouch_mjx.ppo import driver
+    from bitouch_mjx.ppo import resolve
 
-    _, env_config = driver.build_env_config(task, config.ppo_config(task, "paper"), {})
+    _, env_config = resolve.build_env_config(task, config.ppo_config(task, "paper"), {})
     scales = env_config["reward_config"]["scales"]
     assert {k: v for k, v in scales.items() if v != 0.0} == PAPER_SCALES[task]
 

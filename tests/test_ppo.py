@@ -18,7 +18,7 @@ import pytest
 import fake_env
 from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import checkpoint, compat, config, driver, networks, progress
+from bitouch_mjx.ppo import agent_env, checkpoint, compat, config, driver, networks, progress, resolve
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO = TESTS_DIR.parent
@@ -137,14 +137,14 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, tiny_nets):
 def test_bad_sizes_and_divisibility_are_config_errors():
     cfg = config.ppo_config(fake_env.FAKE_TASK)
     cfg.num_envs = 0
-    with pytest.raises(driver.ConfigError, match="num-envs must be positive"):
-        driver.check_config(cfg)
+    with pytest.raises(resolve.ConfigError, match="num-envs must be positive"):
+        resolve.check_config(cfg)
     cfg = config.ppo_config(fake_env.FAKE_TASK)
     cfg.num_envs = 48  # 64 x 4 = 256 trajectories per update is not a multiple of 48
-    with pytest.raises(driver.ConfigError, match="multiple of num-envs"):
-        driver.check_config(cfg)
-    with pytest.raises(driver.ConfigError, match="unknown env config key"):
-        driver.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
+    with pytest.raises(resolve.ConfigError, match="multiple of num-envs"):
+        resolve.check_config(cfg)
+    with pytest.raises(resolve.ConfigError, match="unknown env config key"):
+        resolve.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
 
 
 def test_a_saved_section_sets_only_its_keys_so_a_newer_scale_keeps_its_default():
@@ -152,22 +152,22 @@ def test_a_saved_section_sets_only_its_keys_so_a_newer_scale_keeps_its_default()
     # that scale) must keep the section's other keys and give the unnamed ones their defaults.
     saved = {"reward_config": {"scales": {"progress": 50.0, "gather": 2.0}}}
     cfg = config.ppo_config("bi_gather")
-    _, full = driver.build_env_config("bi_gather", cfg, saved)
+    _, full = resolve.build_env_config("bi_gather", cfg, saved)
     scales = full["reward_config"]["scales"]
     assert scales["progress"] == 50.0 and scales["gather"] == 2.0
     assert scales["subgoal"] == 1.0 and scales["success"] == 0.0  # not named in the saved section: defaults
-    overrides, full = driver.build_env_config("bi_gather", cfg, {**saved, "reward_config.scales.success": "3"})
+    overrides, full = resolve.build_env_config("bi_gather", cfg, {**saved, "reward_config.scales.success": "3"})
     assert overrides["reward_config"]["scales"]["success"] == 3.0 and full["reward_config"]["scales"]["progress"] == 50.0
-    with pytest.raises(driver.ConfigError, match="reward_config.scales has no config key 'nope'"):
-        driver.build_env_config("bi_gather", cfg, {"reward_config": {"scales": {"nope": 1.0}}})
+    with pytest.raises(resolve.ConfigError, match="reward_config.scales has no config key 'nope'"):
+        resolve.build_env_config("bi_gather", cfg, {"reward_config": {"scales": {"nope": 1.0}}})
 
 
 def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
     # 8 worlds sharing 64 contacts is 8 per world: 20 evaluation episodes need 160; 65 contacts round up to 9.
     train = {"impl": "warp", "warp_naconmax": 64, "image_size": 32}
-    assert driver.warp_contacts_for(train, 8, 20) == {"impl": "warp", "warp_naconmax": 160, "image_size": 32}
-    assert driver.warp_contacts_for(dict(train, warp_naconmax=65), 8, 2)["warp_naconmax"] == 18
-    assert driver.warp_contacts_for({"image_size": 32}, 8, 20) == {"image_size": 32}  # the JAX impl: unchanged
+    assert resolve.warp_contacts_for(train, 8, 20) == {"impl": "warp", "warp_naconmax": 160, "image_size": 32}
+    assert resolve.warp_contacts_for(dict(train, warp_naconmax=65), 8, 2)["warp_naconmax"] == 18
+    assert resolve.warp_contacts_for({"image_size": 32}, 8, 20) == {"image_size": 32}  # the JAX impl: unchanged
     assert train["warp_naconmax"] == 64  # the training run's overrides are not modified
 
 
@@ -177,11 +177,11 @@ def test_warp_contact_buffer_left_0_is_contacts_per_world_times_the_batch():
     assert driver._warp_buffer(warp_env) == 320
     assert driver._warp_buffer(types.SimpleNamespace(config=ml_collections.ConfigDict(dict(impl="jax")))) is None
     # What train, evaluate and bench do with `--set impl=warp` alone: 16 per world by default, or as set.
-    assert driver.warp_contacts_for({"impl": "warp"}, 8, 20)["warp_naconmax"] == 16 * 20
-    got = driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 5, "warp_naconmax": 0}, 8, 3)
+    assert resolve.warp_contacts_for({"impl": "warp"}, 8, 20)["warp_naconmax"] == 16 * 20
+    got = resolve.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 5, "warp_naconmax": 0}, 8, 3)
     assert got["warp_naconmax"] == 15
     # A non-positive count sizes no buffer, which the env refuses (one line and exit 2 in train: test_cli).
-    assert driver.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)["warp_naconmax"] == 0
+    assert resolve.warp_contacts_for({"impl": "warp", "warp_contacts_per_world": 0}, 8, 3)["warp_naconmax"] == 0
     # What notebooks and scripts rebuilding a checkpoint's env do: envs.make(..., worlds=N)
     assert envs.warp_sized({"impl": "warp", "warp_naconmax": 0}, 4)["warp_naconmax"] == 64
     assert envs.warp_sized({"impl": "warp", "warp_naconmax": 100}, 4)["warp_naconmax"] == 100  # explicit
@@ -194,14 +194,14 @@ def test_every_tasks_full_preset_is_a_valid_brax_config():
     # updates of 81,920 env steps (256 gradient steps); bi_gather's 2,048 envs take a quarter of that
     for task in ("bi_push", "bi_gather", "bi_lift", "bi_reorient"):
         cfg = config.ppo_config(task, preset="full")
-        driver.check_config(cfg)
+        resolve.check_config(cfg)
         env_steps = cfg.batch_size * cfg.num_minibatches * cfg.unroll_length
         assert env_steps == 81_920 * cfg.num_envs // 8192, task
         assert env_steps == 320 * cfg.num_minibatches * cfg.num_updates_per_batch, task
         assert cfg.stagger_episodes, task  # every GPU result in docs/results.md is staggered
     gather = config.ppo_config("bi_gather", preset="full")
     assert gather.num_envs == 2048 and "gum_line" not in gather.env  # the curriculum is an env option
-    overrides, env_cfg = driver.build_env_config("bi_gather", gather, {})
+    overrides, env_cfg = resolve.build_env_config("bi_gather", gather, {})
     assert env_cfg["gum_line"] == "objects" and env_cfg["image_size"] == 64  # the preset's section reaches the env
     assert not config.ppo_config("bi_push", preset="cpu").stagger_episodes
 
@@ -338,7 +338,7 @@ def test_training_uses_both_of_two_cpu_devices(tmp_path):
 
 def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
     env = fake_env.FakeTouchEnv(image_size=8)
-    wrapped = driver.make_wrap_env_fn(("final_error_mm", "success"))(env, episode_length=3)
+    wrapped = agent_env.make_wrap_env_fn(("final_error_mm", "success"))(env, episode_length=3)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
     first_goal = np.asarray(state.info["goal"])
     step = jax.jit(wrapped.step)
@@ -354,7 +354,7 @@ def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
 def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
     env = fake_env.FakeTouchEnv(image_size=8)
     n, length = 16, 5
-    wrapped = driver.make_wrap_env_fn(("final_error_mm", "success"), stagger_episodes=True)(env, episode_length=length)
+    wrapped = agent_env.make_wrap_env_fn(("final_error_mm", "success"), stagger_episodes=True)(env, episode_length=length)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), n))
     offset = np.asarray(state.info["steps"])
     assert np.all((offset >= 0) & (offset < length)) and len(np.unique(offset)) > 1
@@ -368,7 +368,7 @@ def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
         second = done & (first_done > 0) & (first_done < t)
         assert np.all(t - first_done[second] == length)  # every later episode runs the full length
     assert np.array_equal(first_done, length - offset)
-    unstaggered = driver.make_wrap_env_fn(("success",))(env, episode_length=length)
+    unstaggered = agent_env.make_wrap_env_fn(("success",))(env, episode_length=length)
     assert np.all(np.asarray(jax.jit(unstaggered.reset)(jax.random.split(jax.random.PRNGKey(0), n)).info["steps"]) == 0)
 
 
@@ -378,11 +378,11 @@ def test_a_non_finite_observation_is_zeroed_and_counted():
             state = super().step(state, action)
             return state.replace(obs=dict(state.obs, proprio=state.obs["proprio"].at[0].set(jnp.nan)))
 
-    wrapped = driver.AgentObservationWrapper(NaNEnv(image_size=8))
+    wrapped = agent_env.AgentObservationWrapper(NaNEnv(image_size=8))
     state = jax.jit(wrapped.reset)(jax.random.PRNGKey(0))
-    assert float(state.metrics[driver.NONFINITE_METRIC]) == 0.0
+    assert float(state.metrics[agent_env.NONFINITE_METRIC]) == 0.0
     state = jax.jit(wrapped.step)(state, jnp.zeros(4))
-    assert float(state.metrics[driver.NONFINITE_METRIC]) == 1.0
+    assert float(state.metrics[agent_env.NONFINITE_METRIC]) == 1.0
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(state.obs))
 
 
@@ -456,7 +456,7 @@ def test_brax_builds_its_unused_evaluator_on_one_world_of_the_null_env(tmp_path,
     (env, worlds), = built
     while hasattr(env, "env"):  # brax's and our wrappers around it
         env = env.env
-    assert isinstance(env, driver.UnusedEvalEnv) and worlds == 1
+    assert isinstance(env, agent_env.UnusedEvalEnv) and worlds == 1
 
 
 def test_max_minutes_stops_before_an_epoch_that_would_end_past_it(monkeypatch):

@@ -85,7 +85,7 @@ def test_bi_gather_one_run_curriculum_with_randomisation_trains_and_evaluates(tm
 def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_path, monkeypatch):
     # A checkpoint of 8 envs at 2 × 8 × 20 steps: every env has finished two 20-step episodes of the three
     # it was to train on the object line, so one is left; an explicit --set still wins.
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver
+    from bitouch_mjx.ppo import config as ppo_config_lib, driver, resolve
 
     ckpt = tmp_path / "run" / "checkpoints" / f"{320:012d}"
     (ckpt / checkpoint.PARAMS_NAME).mkdir(parents=True)
@@ -100,7 +100,7 @@ def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_pa
 
     def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
         seen.append(env_overrides)
-        raise driver.ConfigError("stop here")
+        raise resolve.ConfigError("stop here")
 
     monkeypatch.setattr(driver, "train", fake_train)
     assert train.main(["--task", "bi_gather", "--logdir", str(tmp_path / "run"), "--resume", "--no-progress"]) == 2

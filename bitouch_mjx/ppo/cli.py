@@ -143,9 +143,9 @@ def split_settings(settings: Iterable[tuple[str, str]], ppo_cfg: ml_collections.
 def env_overrides(task: str, settings: Iterable[tuple[str, str]], base: dict[str, Any] | None = None) -> dict[str, Any]:
     """`--set` pairs for the env (KEY or env.KEY, dotted for nested sections) on top of `base`, typed by the
     task's defaults and resolved as train resolves them: the overrides to pass to make(). Raises UsageError
-    or driver.ConfigError for an unknown key or a bad value."""
+    or resolve.ConfigError for an unknown key or a bad value."""
     from bitouch_mjx import envs
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver
+    from bitouch_mjx.ppo import config as ppo_config_lib, resolve
 
     env_default = envs.default_config(task)
     overrides = dict(base or {})
@@ -156,7 +156,7 @@ def env_overrides(task: str, settings: Iterable[tuple[str, str]], base: dict[str
         if not ppo_config_lib.has_path(env_default, key):
             raise UsageError(f"unknown env config key {key!r}{nearest_keys(key, env_default)}; --set help lists them")
         overrides.update(coerce_env_settings({key: raw}, env_default))
-    overrides, _ = driver.build_env_config(task, ml_collections.ConfigDict(dict(env={})), overrides)
+    overrides, _ = resolve.build_env_config(task, ml_collections.ConfigDict(dict(env={})), overrides)
     return overrides
 
 

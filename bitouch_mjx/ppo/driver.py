@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import platform
 import time
 from pathlib import Path
@@ -28,20 +27,15 @@ from typing import Any, Callable, Mapping
 from bitouch_mjx.ppo import compat  # noqa: F401  (installs the jax shim before brax's PPO runs)
 
 import jax
-import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from brax.envs.base import Env, State, Wrapper
 from brax.training.agents.ppo import train as brax_ppo
 
-from bitouch_mjx import envs
-from bitouch_mjx.envs.wrappers import wrap_for_training
-from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, distributed, evaluation, networks
+from bitouch_mjx.ppo import checkpoint, distributed, evaluation, networks
+from bitouch_mjx.ppo.agent_env import (NONFINITE_METRIC, UnusedEvalEnv, eval_metric_names, headline_metric,
+                                       make_wrap_env_fn)
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
-
-
-class ConfigError(ValueError):
-    """Bad user input (sizes, divisibility, unknown task or key): the CLIs print it as one line."""
+from bitouch_mjx.ppo.resolve import ConfigError, devices_to_use, make_env, planned_env_steps, prepare_run, warp_contacts_for
 
 
 @dataclasses.dataclass
@@ -59,206 +53,6 @@ class TrainResult:
     stopped_by_time_limit: bool = False  # max_minutes ended the run before num_timesteps
 
 
-# --- environment wrappers ---------------------------------------------------------------------------
-
-NONFINITE_METRIC = "nonfinite_obs"
-
-
-class AgentObservationWrapper(Wrapper):
-    """What the agent sees of one env: obs['tactile'] renamed to networks.TACTILE_OBS_KEY (the env still
-    sees its own names), and observations and reward made finite. A NaN or inf that reached the learner
-    would turn every parameter into NaN; instead it is zeroed and counted in the metric NONFINITE_METRIC
-    (1 on a step where any observation or the reward was not finite), so it shows in the logs."""
-
-    def _sanitise(self, state: State) -> State:
-        obs = networks.agent_observation(state.obs)
-        leaves = jax.tree_util.tree_leaves(obs) + [state.reward]
-        bad = jnp.logical_not(jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])))
-        obs = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), obs)
-        metrics = dict(state.metrics, **{NONFINITE_METRIC: bad.astype(jnp.float32)})
-        return state.replace(obs=obs, reward=jnp.nan_to_num(state.reward, nan=0.0, posinf=0.0, neginf=0.0),
-                             metrics=metrics)
-
-    def reset(self, rng: jax.Array) -> State:
-        return self._sanitise(self.env.reset(rng))
-
-    def step(self, state: State, action: jax.Array) -> State:
-        obs = dict(state.obs)
-        if networks.TACTILE_OBS_KEY in obs:
-            obs[networks.ENV_TACTILE_KEY] = obs.pop(networks.TACTILE_OBS_KEY)
-        metrics = {k: v for k, v in state.metrics.items() if k != NONFINITE_METRIC}
-        return self._sanitise(self.env.step(state.replace(obs=obs, metrics=metrics), action))
-
-
-class UnusedEvalEnv(Env):
-    """What brax's PPO gets as its eval_env. It builds its Evaluator, and so compiles and runs a reset of
-    num_eval_envs worlds, even with run_evals=False; evaluation here is our own EpisodeRunner. This env's
-    reset costs nothing, where the task's reset of 128 worlds compiled for 8-27 s on the 2-core CPU per
-    training run and was never stepped."""
-
-    def reset(self, rng: jax.Array) -> State:
-        zero = jnp.zeros(())
-        return State(pipeline_state=None, obs={}, reward=zero, done=zero, metrics={})
-
-    def step(self, state: State, action: jax.Array) -> State:
-        return state
-
-    @property
-    def observation_size(self):
-        return {}
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "none"
-
-
-def eval_metric_names(env) -> tuple[str, ...]:
-    """The metrics of the task's paper table row: env.eval_metrics, else every metric of the env."""
-    names = env.eval_metrics
-    if names:
-        return tuple(names)
-    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    return tuple(state.metrics.keys())
-
-
-def headline_metric(env) -> str | None:
-    name = env.headline_metric
-    if name:
-        return name
-    names = eval_metric_names(env)
-    return names[0] if names else None
-
-
-def make_wrap_env_fn(final_metrics: tuple[str, ...], stagger_episodes: bool = False):
-    """A brax `wrap_env_fn`: agent obs names, then the envs' training wrappers (vmap, episode bookkeeping
-    with final metrics, auto-reset onto a freshly sampled episode, optionally staggered episode starts)."""
-
-    def wrap(env, episode_length: int = 1000, action_repeat: int = 1, randomization_fn=None):
-        return wrap_for_training(AgentObservationWrapper(env), episode_length, action_repeat, randomization_fn,
-                                 final_metrics, stagger_episodes)
-
-    return wrap
-
-
-# --- configuration checks ---------------------------------------------------------------------------
-
-def devices_to_use(cfg: ml_collections.ConfigDict) -> int:
-    n = jax.local_device_count()
-    if int(cfg.max_devices) > 0:
-        n = min(n, int(cfg.max_devices))
-    return n
-
-
-def check_config(cfg: ml_collections.ConfigDict) -> None:
-    """Raise ConfigError, with one clear sentence, for settings brax would reject or crash on."""
-    for key in ("num_envs", "num_timesteps", "unroll_length", "batch_size", "num_minibatches",
-                "num_updates_per_batch", "num_evals"):
-        if int(cfg[key]) <= 0:
-            raise ConfigError(f"{key.replace('_', '-')} must be positive, got {cfg[key]}")
-    if (int(cfg.num_eval_episodes) < 0 or int(cfg.max_devices) < 0 or int(cfg.num_resets_per_eval) < 0
-            or float(cfg.get("max_minutes", 0.0)) < 0):
-        raise ConfigError("num-eval-episodes, max-devices, num-resets-per-eval and max-minutes must not be negative")
-    ndev = devices_to_use(cfg) * jax.process_count()  # brax splits envs and batches over every process's devices
-    devices = (f"{ndev} local devices" if jax.process_count() == 1
-               else f"{ndev} devices of {jax.process_count()} processes")
-    if cfg.num_envs % ndev:
-        raise ConfigError(f"num-envs {cfg.num_envs} is not divisible by the {devices} "
-                          f"({jax.default_backend()}); use a multiple of {ndev}")
-    if (cfg.batch_size * cfg.num_minibatches) % cfg.num_envs:
-        hint = (f" (e.g. --set num_minibatches={cfg.num_envs // cfg.batch_size})"
-                if cfg.num_envs % cfg.batch_size == 0 else "")
-        raise ConfigError(f"batch_size x num_minibatches = {cfg.batch_size * cfg.num_minibatches} must be a "
-                          f"multiple of num-envs {cfg.num_envs}{hint}")
-    if cfg.batch_size % ndev:
-        raise ConfigError(f"batch_size {cfg.batch_size} is not divisible by the {devices}")
-    if jax.process_count() > 1 and float(cfg.get("max_minutes", 0.0)) > 0:
-        # brax reports progress to process 0 alone: the others would wait for it in the next epoch forever.
-        raise ConfigError("max-minutes would stop process 0 alone; it cannot be used with several processes")
-    for key in ("learning_rate", "discounting", "gae_lambda", "clipping_epsilon"):
-        if not float(cfg[key]) > 0:
-            raise ConfigError(f"{key} must be positive, got {cfg[key]}")
-    if not float(cfg.get("desired_kl", 0.0)) >= 0:
-        raise ConfigError(f"desired_kl must not be negative (0: a fixed learning rate), got {cfg.desired_kl}")
-
-
-def planned_env_steps(cfg: ml_collections.ConfigDict) -> int:
-    """The env steps brax will actually run (it rounds num_timesteps up to whole training steps)."""
-    per_training_step = cfg.batch_size * cfg.unroll_length * cfg.num_minibatches
-    epochs = max(cfg.num_evals - 1, 1)
-    resets = max(cfg.num_resets_per_eval, 1)
-    per_epoch = math.ceil(cfg.num_timesteps / (epochs * per_training_step * resets))
-    return per_epoch * per_training_step * resets * epochs
-
-
-def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
-                     env_overrides: Mapping[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(overrides to pass to make(), full env config) from the preset's env section plus `env_overrides`.
-
-    Unknown keys raise ConfigError. Dotted keys (reward_config.scales.x) are applied to the default config
-    and passed to make() as their top-level section.
-    """
-    try:
-        env_cfg = envs.default_config(task)
-    except KeyError:
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
-    env_cfg = ml_collections.ConfigDict(env_cfg.to_dict())
-    merged = {**ppo_cfg.env.to_dict(), **dict(env_overrides or {})}
-    touched: list[str] = []
-    for key, value in merged.items():
-        if not ppo_config_lib.has_path(env_cfg, key):
-            raise ConfigError(f"unknown env config key {key!r} for task {task}")
-        if isinstance(value, str) and not isinstance(ppo_config_lib.get_path(env_cfg, key), str):
-            try:
-                ppo_config_lib.set_by_path(env_cfg, key, value)
-            except ValueError as e:
-                raise ConfigError(f"bad value for env key {key}: {e}") from None
-        else:
-            *parents, leaf = key.split(".")
-            node = ppo_config_lib.get_path(env_cfg, ".".join(parents)) if parents else env_cfg
-            try:  # a section's mapping sets the keys it names: an old run's reward_config keeps newer scales
-                envs.update_config(node, {leaf: value}, ".".join([task, *parents]))
-            except KeyError as e:
-                raise ConfigError(f"unknown env config key: {e.args[0]}") from None
-            except TypeError as e:
-                raise ConfigError(f"bad value for env key {key}: {e}") from None
-        touched.append(key.split(".")[0])
-    overrides = {}
-    for top in dict.fromkeys(touched):
-        value = env_cfg[top]
-        overrides[top] = value.to_dict() if isinstance(value, ml_collections.ConfigDict) else value
-    for key in ("image_size", "episode_length"):
-        if key in env_cfg and isinstance(env_cfg[key], int) and env_cfg[key] <= 0:
-            raise ConfigError(f"{key.replace('_', '-')} must be positive, got {env_cfg[key]}")
-    return overrides, env_cfg.to_dict()
-
-
-def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds: int) -> dict[str, Any]:
-    """The overrides with warp_naconmax sized for a batch of `to_worlds` worlds (unchanged unless
-    impl=warp): MuJoCo Warp keeps one contact buffer for all worlds of a batch. A warp_naconmax given for
-    `from_worlds` worlds keeps its contacts per world (an evaluation over more episodes than the training
-    batch had worlds would otherwise drop contacts); 0 means warp_contacts_per_world per world."""
-    out = dict(overrides)
-    if out.get("impl") != "warp":
-        return out
-    if int(out.get("warp_naconmax", 0)) > 0:
-        per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
-        return dict(out, warp_naconmax=per_world * max(int(to_worlds), 1))
-    return envs.warp_sized(out, to_worlds)
-
-
-def _make_env(task: str, overrides: Mapping[str, Any]):
-    if task not in envs.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
-    try:
-        return envs.make(task, **overrides)
-    except (KeyError, ValueError, TypeError) as e:  # e.g. an image_mode the renderer does not know
-        raise ConfigError(f"cannot build env {task} with {dict(overrides)}: {e}") from None
-
-
 def _jsonable(x):
     if isinstance(x, Mapping):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -270,40 +64,6 @@ def _jsonable(x):
 
 
 # --- the driver -------------------------------------------------------------------------------------
-
-def prepare_run(task: str, ppo_cfg: ml_collections.ConfigDict | None = None,
-                env_overrides: Mapping[str, Any] | None = None, restore_from: str | Path | None = None,
-                env=None):
-    """Validate everything that can be checked without building the env; raises ConfigError.
-
-    Returns (ppo config, env overrides for make(), full env config, checkpoint to resume or None).
-    With `env` given (already built), env_overrides must be empty and its config is taken as is.
-    """
-    if env is None and task not in envs.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
-    ppo_cfg = ppo_cfg if ppo_cfg is not None else ppo_config_lib.ppo_config(task)
-    check_config(ppo_cfg)
-    restored = None
-    if restore_from is not None:
-        try:
-            restored = checkpoint.load(restore_from)
-        except checkpoint.CheckpointError as e:
-            raise ConfigError(str(e)) from None
-        if restored.config.get("task") != task:
-            raise ConfigError(f"checkpoint {restored.path} is for task {restored.config.get('task')!r}, not {task!r}")
-        if networks.normalised_network_config(restored.config["network"]) != networks.normalised_network_config(
-                ppo_cfg.network.to_dict()):
-            raise ConfigError(f"the network config differs from that of checkpoint {restored.path}; "
-                              "resume with the checkpoint's network settings")
-        if bool(restored.config["normalize_observations"]) != bool(ppo_cfg.normalize_observations):
-            raise ConfigError("normalize_observations differs from the checkpoint's")
-    if env is not None:
-        if env_overrides:
-            raise ConfigError("env_overrides cannot be applied to an env object that is passed in")
-        return ppo_cfg, {}, env.config.to_dict(), restored
-    overrides, env_config = build_env_config(task, ppo_cfg, env_overrides)
-    return ppo_cfg, overrides, env_config, restored
-
 
 def train(task: str,
           ppo_config: ml_collections.ConfigDict | None = None,
@@ -329,7 +89,7 @@ def train(task: str,
     ndev = devices_to_use(ppo_cfg)
     worlds = int(ppo_cfg.num_envs) // (ndev * jax.process_count())  # per device
     if not env_given:
-        env = _make_env(task, warp_contacts_for(overrides, worlds, worlds))
+        env = make_env(task, warp_contacts_for(overrides, worlds, worlds))
     final_metrics = eval_metric_names(env)
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
     env_metrics = tuple(reset_shape.metrics.keys()) + (NONFINITE_METRIC,)
@@ -396,7 +156,7 @@ def train(task: str,
             if not eval_runner:
                 episodes = int(ppo_cfg.num_eval_episodes)
                 eval_overrides = warp_contacts_for(overrides, worlds, episodes)
-                eval_env = env if env_given or eval_overrides == overrides else _make_env(task, eval_overrides)
+                eval_env = env if env_given or eval_overrides == overrides else make_env(task, eval_overrides)
                 eval_runner.append(evaluation.EpisodeRunner(eval_env, episodes, episode_length,
                                                             metric_names=final_metrics, make_policy=make_policy))
             result = eval_runner[0].run(params, seed=int(ppo_cfg.seed) + 1)
