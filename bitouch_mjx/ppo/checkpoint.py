@@ -73,19 +73,22 @@ def build_networks(run_config: dict[str, Any]) -> ppo_networks.PPONetworks:
                                       **networks.normalised_network_config(run_config["network"]))
 
 
-def params_template(run_config: dict[str, Any], nets: ppo_networks.PPONetworks | None = None):
-    """(normalizer, policy, value) with the structure, shapes and dtypes of saved ones (abstract leaves)."""
+def initial_params(run_config: dict[str, Any], key: jax.Array, nets: ppo_networks.PPONetworks | None = None):
+    """(normalizer, policy, value) of an untrained agent of the run's networks, as brax initialises them:
+    empty running statistics and freshly initialised weights."""
     nets = nets or build_networks(run_config)
     obs_size = {k: tuple(v) for k, v in run_config["observation_size"].items()}
     stats_shapes = {k: specs.Array(s[-1:], np.dtype("float32")) for k, s in obs_size.items()
                     if not k.startswith("pixels/")}
+    key_policy, key_value = jax.random.split(key)
+    return (running_statistics.init_state(stats_shapes), nets.policy_network.init(key_policy),
+            nets.value_network.init(key_value))
 
-    def init(key):
-        key_policy, key_value = jax.random.split(key)
-        return (running_statistics.init_state(stats_shapes), nets.policy_network.init(key_policy),
-                nets.value_network.init(key_value))
 
-    return jax.eval_shape(init, jax.random.PRNGKey(0))
+def params_template(run_config: dict[str, Any], nets: ppo_networks.PPONetworks | None = None):
+    """(normalizer, policy, value) with the structure, shapes and dtypes of saved ones (abstract leaves)."""
+    nets = nets or build_networks(run_config)
+    return jax.eval_shape(lambda key: initial_params(run_config, key, nets), jax.random.PRNGKey(0))
 
 
 def save(ckpt_dir: str | Path, params: tuple[Any, Any, Any], run_config: dict[str, Any]) -> Path:
