@@ -14,7 +14,10 @@ how many worlds went unstable (non-finite state or |qvel| > max_qvel, reset by t
 object faster than 0.5 m/s (flung by the contact solve: the TCPs move at 5-10 mm/s) during the last timed
 run. Training
 steps/s: the driver with the chosen preset for --train-timesteps steps, measured as env steps / wall clock
-after the first epoch (compilation excluded) and overall. The first run's time (first_run_s) is a compile
+after the first epoch (compilation excluded) and overall; twice per task: on the task ('physics': 'task')
+and on a stand-in with the task's observations, actions and metrics but no physics and no images to render
+('physics': 'none', the learner alone: the policy on every step, the updates). Env-only, learner-only and
+training steps/s side by side show which one bounds training. The first run's time (first_run_s) is a compile
 time only with a cold compilation cache (`JAX_COMPILATION_CACHE_DIR=` turns the cache off; README).
 """
 from __future__ import annotations
@@ -106,7 +109,49 @@ def bench_env(task: str, num_envs: int, steps: int, repeats: int, overrides: dic
                 first_run_s=compile_s, ok=True, finite=bool(jnp.all(jnp.isfinite(state.reward))))
 
 
-def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | None, overrides: dict) -> dict:
+def learner_only_env(env):
+    """A stand-in for `env` with its observation shapes, action size, metrics and config, and no physics or
+    rendering: its observations are constant except for a trace of the action (so that the policy's forward
+    pass on each step is not optimised away), its reward 0, and no episode ends before the time limit."""
+    import jax
+    import jax.numpy as jnp
+    from brax.envs.base import State
+
+    from bitouch_mjx.envs.base import TaskEnv
+
+    shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+
+    class LearnerOnly(TaskEnv):
+        config, eval_metrics, headline_metric = env.config, env.eval_metrics, env.headline_metric
+
+        def reset(self, rng):
+            obs = {k: jnp.zeros(v.shape, v.dtype) for k, v in shape.obs.items()}
+            metrics = {k: jnp.zeros(v.shape, v.dtype) for k, v in shape.metrics.items()}
+            return State(pipeline_state=None, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=metrics,
+                         info={})
+
+        def step(self, state, action):
+            obs = dict(state.obs, proprio=state.obs["proprio"] + 1e-6 * jnp.mean(action))
+            return state.replace(obs=obs)
+
+        @property
+        def observation_size(self):
+            return {k: tuple(v.shape) for k, v in shape.obs.items()}
+
+        @property
+        def action_size(self):
+            return env.action_size
+
+        @property
+        def backend(self):
+            return "none"
+
+    return LearnerOnly()
+
+
+def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | None, overrides: dict,
+                learner_only: bool = False) -> dict:
+    from bitouch_mjx import envs
     from bitouch_mjx.ppo import config as ppo_config_lib, driver, resolve
 
     cfg = ppo_config_lib.ppo_config(task, preset)
@@ -120,8 +165,15 @@ def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | N
     cfg.num_evals = 4  # 3 epochs: the first compiles, the other two are timed
     cfg.num_timesteps = timesteps or 3 * per_update
     cfg.num_eval_episodes = 0
-    result = driver.train(task, cfg, overrides, logdir=None, show_progress=False)
-    return dict(task=task, preset=preset, num_envs=int(cfg.num_envs), env_steps=result.env_steps,
+    if learner_only:
+        # The env the training would build (its preset's env section and the overrides), then its stand-in.
+        _, make_overrides, _, _ = resolve.prepare_run(task, cfg, overrides)
+        stand_in = learner_only_env(envs.make(task, **make_overrides))
+        result = driver.train(task, cfg, logdir=None, show_progress=False, env=stand_in)
+    else:
+        result = driver.train(task, cfg, overrides, logdir=None, show_progress=False)
+    return dict(task=task, preset=preset, physics="none" if learner_only else "task", num_envs=int(cfg.num_envs),
+                env_steps=result.env_steps,
                 wall_clock_s=result.wall_clock_s, env_steps_per_s_overall=result.env_steps_per_s,
                 env_steps_per_s_after_first_epoch=result.env_steps_per_s_after_first_epoch,
                 overrides=_plain(overrides), ok=True,
@@ -189,9 +241,9 @@ def main(argv: list[str] | None = None) -> int:
                 row["images"] = images
                 out["env"].append(row)
                 _progress(row)
-        if not args.no_train:
+        for learner_only in (() if args.no_train else (False, True)):
             try:
-                row = bench_train(task, preset, args.train_num_envs, args.train_timesteps, dict(base))
+                row = bench_train(task, preset, args.train_num_envs, args.train_timesteps, dict(base), learner_only)
             except Exception as e:  # noqa: BLE001
                 row = dict(task=task, preset=preset, ok=False, error=f"{type(e).__name__}: {e}".splitlines()[0])
             out["train"].append(row)
@@ -212,7 +264,8 @@ def _progress(row: dict) -> None:
               f"{row['env_steps_per_s']:>12,.0f} env steps/s ({row['unstable_worlds']} unstable, "
               f"{row['thrown_worlds']} with an object > 0.5 m/s)", file=sys.stderr, flush=True)
     else:
-        print(f"{row['task']} training ({row['preset']}, {row['num_envs']} envs): "
+        what = "training" if row["physics"] == "task" else "learner alone"
+        print(f"{row['task']} {what} ({row['preset']}, {row['num_envs']} envs): "
               f"{row['env_steps_per_s_after_first_epoch'] or 0:,.0f} env steps/s after compile, "
               f"{row['env_steps_per_s_overall']:,.0f} overall", file=sys.stderr, flush=True)
 

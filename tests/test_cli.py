@@ -272,6 +272,20 @@ def test_bench_applies_env_settings(capsys, tmp_path):
     assert row["overrides"]["speed_per_step"] == 0.05 and row["unstable_worlds"] == 0
 
 
+def test_bench_times_the_training_and_the_learner_alone(capsys, tmp_path):
+    out = tmp_path / "bench.json"
+    argv = ["--tasks", fake_env.FAKE_TASK, "--num-envs", "4", "--steps", "2", "--repeats", "1", "--images", "on",
+            "--train-num-envs", "4", "--json", str(out)]
+    code, _ = _run_in_process(bench.main, argv, capsys)
+    assert code == 0
+    rows = json.loads(out.read_text())["train"]
+    assert [r["physics"] for r in rows] == ["task", "none"]
+    assert all(r["ok"] and r["env_steps"] > 0 and r["env_steps_per_s_overall"] > 0 for r in rows), rows
+    # The stand-in steps nothing: no reward, where the task's is minus the points' distance from the goal.
+    task, alone = (r["last_episode_metrics"]["episode/sum_reward"] for r in rows)
+    assert alone == 0.0 and task < 0.0
+
+
 @pytest.mark.parametrize("argv", [
     ["-m", "bitouch_mjx.train", "--task", "no_such_task"],
     ["-m", "bitouch_mjx.evaluate", "--checkpoint", "/no/such/dir"],

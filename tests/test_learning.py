@@ -41,7 +41,7 @@ def test_a_short_ppo_training_beats_the_untrained_policy_by_more_than_chance_all
     # The checkpoint as evaluate reads it, and an agent of the same networks as brax initialises it.
     ckpt = checkpoint.load(tmp_path)
     untrained = checkpoint.initial_params(ckpt.config, jax.random.PRNGKey(SEED), ckpt.networks)
-    env = fake_env.make(image_size=8)
+    env = fake_env.FakeTouchEnv(image_size=8)
     runner = evaluation.EpisodeRunner(env, EPISODES, env.config.episode_length,
                                       make_policy=ppo_networks.make_inference_fn(ckpt.networks))
     before = runner.run(untrained, seed=SEED + 1)
