@@ -67,8 +67,6 @@ def long_axis_yaw(quat):
     return jnp.arctan2(1 - 2 * (x * x + z * z), 2 * (x * y - w * z)) - jnp.pi / 2
 
 
-# The defaults these keys had before they became the original's: a saved run's config that lacks a key was
-
 def goal_height(goal_index, z0, config):
     """The height of goal `goal_index` (the last once all are reached): z0 plus goal_spacing_m per goal."""
     return z0 + config.goal_spacing_m * jnp.minimum(goal_index, config.n_goals - 1)
@@ -88,6 +86,8 @@ def was_dropped(p_obj, tcp_z, config):
     or has left them sideways (0.1 m). Not a height test alone: the table holds a dropped object at its start."""
     return (p_obj[2] < jnp.mean(tcp_z) - config.drop_lag_m) | (jnp.linalg.norm(p_obj[:2]) > 0.1)
 
+
+# The defaults these keys had before they became the original's: a saved run's config that lacks a key was
 # trained with this value (ppo/checkpoint.run_env_overrides keeps a run's own values of these keys).
 FORMER_DEFAULTS = {"start_indentation_range_m": (-0.005, 0.005)}
 

@@ -115,7 +115,6 @@ def distance_to_path(p, kind, param, period, x_range, n: int = 256):
 
 START_YAWS = ("zero", "path")
 
-# The defaults these keys had before they became the paper's (or the original's): a saved run's config that
 
 def goal_step(goal_index, p_goal, p_obj, config):
     """One control step along the path's goals: (goal_index, reached, success). The bar's centre within
@@ -130,6 +129,8 @@ def off_path(error, config):
     """The episode's failure: the bar further than max_path_error_m from its path."""
     return error > config.max_path_error_m
 
+
+# The defaults these keys had before they became the paper's (or the original's): a saved run's config that
 # lacks a key was trained with this value (ppo/checkpoint.run_env_overrides keeps a run's own values).
 FORMER_DEFAULTS = {"episode_length": 400, "start_yaw": "path", "start_goal_max": 6,
                    "reward_config.scales.path_approach": 300.0}

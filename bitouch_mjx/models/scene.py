@@ -224,8 +224,6 @@ def arm_clearance(model: mujoco.MjModel, data: mujoco.MjData, distmax: float = 0
 
 def scene_camera(lookat=(0.0, 0.0, 0.15), distance=0.85, azimuth=150.0, elevation=-32.0):
     """MuJoCo's free camera on both arms and the table, as the images and videos show the scene."""
-    import mujoco
-
     cam = mujoco.MjvCamera()
     cam.lookat[:] = lookat
     cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
