@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         import numpy as np
 
         from bitouch_mjx import envs
-        from bitouch_mjx.ppo import agent_env, checkpoint, evaluation, resolve
+        from bitouch_mjx.ppo import checkpoint, evaluation, resolve
     cli.use_compilation_cache()
 
     try:
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             overrides = scaled
             env = envs.make(task, **overrides)
     episode_length = int(env.config.episode_length)
-    metric_names = agent_env.eval_metric_names(env)
+    metric_names = evaluation.eval_metric_names(env)
     from brax.training.agents.ppo import networks as ppo_networks
 
     runner = evaluation.EpisodeRunner(env, episodes, episode_length, metric_names=metric_names,

@@ -65,23 +65,6 @@ class UnusedEvalEnv(Env):
         return "none"
 
 
-def eval_metric_names(env) -> tuple[str, ...]:
-    """The metrics of the task's paper table row: env.eval_metrics, else every metric of the env."""
-    names = env.eval_metrics
-    if names:
-        return tuple(names)
-    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    return tuple(state.metrics.keys())
-
-
-def headline_metric(env) -> str | None:
-    name = env.headline_metric
-    if name:
-        return name
-    names = eval_metric_names(env)
-    return names[0] if names else None
-
-
 def make_wrap_env_fn(final_metrics: tuple[str, ...], stagger_episodes: bool = False):
     """A brax `wrap_env_fn`: agent obs names, then the envs' training wrappers (vmap, episode bookkeeping
     with final metrics, auto-reset onto a freshly sampled episode, optionally staggered episode starts)."""

@@ -32,8 +32,7 @@ import numpy as np
 from brax.training.agents.ppo import train as brax_ppo
 
 from bitouch_mjx.ppo import checkpoint, distributed, evaluation, networks
-from bitouch_mjx.ppo.agent_env import (NONFINITE_METRIC, UnusedEvalEnv, eval_metric_names, headline_metric,
-                                       make_wrap_env_fn)
+from bitouch_mjx.ppo.agent_env import NONFINITE_METRIC, UnusedEvalEnv, make_wrap_env_fn
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
 from bitouch_mjx.ppo.resolve import ConfigError, devices_to_use, make_env, planned_env_steps, prepare_run, warp_contacts_for
 
@@ -90,10 +89,10 @@ def train(task: str,
     worlds = int(ppo_cfg.num_envs) // (ndev * jax.process_count())  # per device
     if not env_given:
         env = make_env(task, warp_contacts_for(overrides, worlds, worlds))
-    final_metrics = eval_metric_names(env)
+    final_metrics = evaluation.eval_metric_names(env)
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
     env_metrics = tuple(reset_shape.metrics.keys()) + (NONFINITE_METRIC,)
-    headline = headline_metric(env)
+    headline = evaluation.headline_metric(env)
     episode_length = int(env.config.episode_length)
     if episode_length <= 0:
         raise ConfigError("the env config has no positive episode_length")

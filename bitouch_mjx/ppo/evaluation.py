@@ -70,6 +70,24 @@ def _world(state, i: int):
         lambda x: x[i], ps))
 
 
+def eval_metric_names(env) -> tuple[str, ...]:
+    """The metrics of the task's paper table row: env.eval_metrics, else every metric of the env."""
+    names = env.eval_metrics
+    if names:
+        return tuple(names)
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    return tuple(state.metrics.keys())
+
+
+def headline_metric(env) -> str | None:
+    """The metric training's progress bar shows: env.headline_metric, else the table row's first."""
+    name = env.headline_metric
+    if name:
+        return name
+    names = eval_metric_names(env)
+    return names[0] if names else None
+
+
 def _rollout(env, policy: Callable, keys: jax.Array, episode_length: int, metric_names: Sequence[str],
              record: bool):
     """Pure: N = len(keys) deterministic episodes; returns final metrics, rewards, lengths, env-0 states."""
@@ -113,10 +131,7 @@ class EpisodeRunner:
         self.env = env
         self.num_episodes = int(num_episodes)
         self.episode_length = int(episode_length)
-        if metric_names is None:
-            metric_names = env.eval_metrics or tuple(
-                jax.eval_shape(env.reset, jax.random.PRNGKey(0)).metrics.keys())
-        self.metric_names = tuple(metric_names)
+        self.metric_names = tuple(eval_metric_names(env) if metric_names is None else metric_names)
         self.record = record
         self.make_policy = make_policy
         self._compiled: dict[Any, Callable] = {}

@@ -18,6 +18,11 @@ class ConfigError(ValueError):
     """Bad user input (sizes, divisibility, unknown task or key): the CLIs print it as one line."""
 
 
+def check_task(task: str) -> None:
+    if task not in envs.task_names():
+        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
+
+
 def devices_to_use(cfg: ml_collections.ConfigDict) -> int:
     n = jax.local_device_count()
     if int(cfg.max_devices) > 0:
@@ -73,11 +78,8 @@ def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
     Unknown keys raise ConfigError. Dotted keys (reward_config.scales.x) are applied to the default config
     and passed to make() as their top-level section.
     """
-    try:
-        env_cfg = envs.default_config(task)
-    except KeyError:
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
-    env_cfg = ml_collections.ConfigDict(env_cfg.to_dict())
+    check_task(task)
+    env_cfg = ml_collections.ConfigDict(envs.default_config(task).to_dict())
     merged = {**ppo_cfg.env.to_dict(), **dict(env_overrides or {})}
     touched: list[str] = []
     for key, value in merged.items():
@@ -123,8 +125,7 @@ def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds:
 
 
 def make_env(task: str, overrides: Mapping[str, Any]):
-    if task not in envs.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
+    check_task(task)
     try:
         return envs.make(task, **overrides)
     except (KeyError, ValueError, TypeError) as e:  # e.g. an image_mode the renderer does not know
@@ -139,8 +140,8 @@ def prepare_run(task: str, ppo_cfg: ml_collections.ConfigDict | None = None,
     Returns (ppo config, env overrides for make(), full env config, checkpoint to resume or None).
     With `env` given (already built), env_overrides must be empty and its config is taken as is.
     """
-    if env is None and task not in envs.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
+    if env is None:
+        check_task(task)
     ppo_cfg = ppo_cfg if ppo_cfg is not None else ppo_config_lib.ppo_config(task)
     check_config(ppo_cfg)
     restored = None
