@@ -793,7 +793,7 @@ def test_the_robots_goal_tracker_advances_as_task_step_does(task):
     # step, its goal observation, success and failure must stay the env's, through every subgoal to success.
     from bitouch_mjx.deploy import goals
 
-    if task == "bi_gather_tcps":  # the shipped policy's line: through the TCPs
+    if task == "bi_gather_tcps":  # the curriculum's second line: through the TCPs
         task, env = "bi_gather", envs.make("bi_gather", image_size=32, gum_line="tcps")
         state = jax.jit(env.reset)(jax.random.PRNGKey(8))
         info, d0 = dict(state.info), state.pipeline_state
