@@ -3,7 +3,9 @@ compiles are paid once per machine rather than once per run."""
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+import tiny  # noqa: E402  (the suite's XLA flags)
+
+os.environ.setdefault("XLA_FLAGS", tiny.xla_flags())
 
 import jax  # noqa: E402
 

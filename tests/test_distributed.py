@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import fake_env
-from tiny import NO_CALLBACK, set_args, TINY_SETTINGS
+from tiny import NO_CALLBACK, set_args, TINY_SETTINGS, xla_flags
 from bitouch_mjx import train
 
 TESTS_DIR = Path(__file__).resolve().parent
@@ -74,7 +74,7 @@ needs_loopback_gloo = pytest.mark.skipif(not _gloo_takes_a_hostname(),
 def _run_two(tmp_path: Path, argv: list[str]) -> list[subprocess.CompletedProcess]:
     """Processes 0 and 1 of one run, each in its own working directory (tmp_path/p0, p1), as on two hosts."""
     port = _free_port()
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1", JAX_PLATFORMS="cpu",
+    env = dict(os.environ, XLA_FLAGS=xla_flags(), JAX_PLATFORMS="cpu",
                JAX_COORDINATOR_BIND_ADDRESS=f"127.0.0.1:{port}",  # not JAX's default of every interface
                # No compilation cache: JAX writes it from process 0 alone, so process 0 would load what process 1
                # compiles, and Gloo gives a process 30 s to reach a collective that another is waiting at.

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import fake_env
-from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
+from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args, xla_flags
 from bitouch_mjx import envs
 from bitouch_mjx.ppo import agent_env, checkpoint, compat, config, driver, networks, progress, resolve
 
@@ -296,7 +296,7 @@ def test_resume_continues_the_step_count_and_keeps_old_checkpoints(trained_run):
 
 def _subprocess_env(device_count: int) -> dict[str, str]:
     env = dict(os.environ)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={device_count}"
+    env["XLA_FLAGS"] = xla_flags(device_count)
     env["PYTHONPATH"] = os.pathsep.join([str(TESTS_DIR), str(REPO), env.get("PYTHONPATH", "")])
     cache = jax.config.jax_compilation_cache_dir
     if cache:
