@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from bitouch_mjx.observation import PROPRIO_KEY, TACTILE_KEY
 from bitouch_mjx.ppo import cli
 
 PROG = "python -m bitouch_mjx.export_policy"
@@ -45,9 +46,9 @@ def random_observations(policy, n: int, seed: int = 0) -> dict:
     z = rng.normal(size=(n, policy.proprio_size)).astype(np.float32)
     mean = policy.params.get("normalizer/mean/proprio", 0.0)
     std = policy.params.get("normalizer/std/proprio", 1.0)
-    obs = {"proprio": (mean + 2.0 * std * z).astype(np.float32)}
+    obs = {PROPRIO_KEY: (mean + 2.0 * std * z).astype(np.float32)}
     if policy.tactile_shape is not None:
-        obs["tactile"] = rng.uniform(size=(n, *policy.tactile_shape)).astype(np.float32)
+        obs[TACTILE_KEY] = rng.uniform(size=(n, *policy.tactile_shape)).astype(np.float32)
     return obs
 
 
@@ -56,11 +57,9 @@ def check(policy, ckpt) -> tuple[float, float]:
     import jax
     import numpy as np
 
-    from bitouch_mjx.ppo import networks
-
     obs = random_observations(policy, CHECK_OBSERVATIONS)
     jax_policy = ckpt.make_policy(deterministic=True)
-    reference = np.asarray(jax_policy(networks.agent_observation(obs), jax.random.PRNGKey(0))[0])
+    reference = np.asarray(jax_policy(obs, jax.random.PRNGKey(0))[0])
     diff = float(np.max(np.abs(policy(obs) - reference)))
     one = {k: v[0] for k, v in obs.items()}
     policy(one)

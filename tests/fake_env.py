@@ -5,9 +5,9 @@ scaled by `speed_per_step`. Each tactile image is a Gaussian blob drawn at its p
 images carry the same information as the positions. The reward is minus the distance of the points'
 midpoint from a goal; `success` latches once the midpoint has come within `success_radius`.
 
-    obs['tactile']    (2, H, W) float32 in [0, 1]
-    obs['proprio']    (6,)  both positions and the goal
-    obs['privileged'] (3,)  midpoint and its distance to the goal
+    obs['pixels/tactile'] (2, H, W) float32 in [0, 1]
+    obs['proprio']        (6,)  both positions and the goal
+    obs['privileged']     (3,)  midpoint and its distance to the goal
 
 `register()` adds it to the task registry (bitouch_mjx.envs) under the name FAKE_TASK, so the driver and the
 CLIs find it with `make()` like a real task.
@@ -21,6 +21,7 @@ import numpy as np
 from brax.envs.base import State
 
 from bitouch_mjx.envs.base import TaskEnv
+from bitouch_mjx.observation import PRIVILEGED_KEY, PROPRIO_KEY, TACTILE_KEY
 
 FAKE_TASK = "fake_touch"
 
@@ -58,7 +59,7 @@ class FakeTouchEnv(TaskEnv):
     # --- contract -------------------------------------------------------------------------------
     @property
     def observation_size(self):
-        return {"tactile": (2, self._size, self._size), "proprio": (6,), "privileged": (3,)}
+        return {TACTILE_KEY: (2, self._size, self._size), PROPRIO_KEY: (6,), PRIVILEGED_KEY: (3,)}
 
     @property
     def action_size(self) -> int:
@@ -123,9 +124,9 @@ class FakeTouchEnv(TaskEnv):
             tactile = jnp.zeros_like(tactile)
         mid = pos.mean(axis=0)
         return {
-            "tactile": tactile.astype(jnp.float32),
-            "proprio": jnp.concatenate([pos.reshape(-1), goal]).astype(jnp.float32),
-            "privileged": jnp.concatenate([mid, self._distance(pos, goal)[None]]).astype(jnp.float32),
+            TACTILE_KEY: tactile.astype(jnp.float32),
+            PROPRIO_KEY: jnp.concatenate([pos.reshape(-1), goal]).astype(jnp.float32),
+            PRIVILEGED_KEY: jnp.concatenate([mid, self._distance(pos, goal)[None]]).astype(jnp.float32),
         }
 
 

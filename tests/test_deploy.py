@@ -15,6 +15,7 @@ from brax.training.acme import running_statistics, specs
 
 from bitouch_mjx import export_policy
 from bitouch_mjx.deploy import export, numpy_policy
+from bitouch_mjx.observation import TACTILE_KEY
 from bitouch_mjx.ppo import checkpoint, networks
 from tiny import TINY_NET
 
@@ -36,10 +37,10 @@ def test_same_padding_convolution_matches_a_hand_computed_sum():
 
 
 def _run_config(obs_size, net, normalize=True):
-    return json.loads(json.dumps(dict(task="bi_reorient", observation_size=networks.agent_observation_size(obs_size),
+    return json.loads(json.dumps(dict(task="bi_reorient", observation_size=obs_size,
                                       action_size=3, normalize_observations=normalize, step=7,
                                       network=networks.normalised_network_config(net),
-                                      env_config={"image_size": obs_size.get("tactile", (0, 0))[-1]})))
+                                      env_config={"image_size": obs_size.get(TACTILE_KEY, (0, 0))[-1]})))
 
 
 def _saved_checkpoint(path, obs_size, net, normalize=True, seed=0):
@@ -47,7 +48,7 @@ def _saved_checkpoint(path, obs_size, net, normalize=True, seed=0):
     run_config = _run_config(obs_size, net, normalize)
     nets = checkpoint.build_networks(run_config)
     kp, kv, ks = jax.random.split(jax.random.PRNGKey(seed), 3)
-    vectors = {k: s for k, s in obs_size.items() if k != "tactile"}
+    vectors = {k: s for k, s in obs_size.items() if k != TACTILE_KEY}
     stats = running_statistics.init_state({k: specs.Array(s, np.dtype("float32")) for k, s in vectors.items()})
     batch = {k: jax.random.normal(jax.random.fold_in(ks, i), (64, *s)) * 3.0 - 2.0
              for i, (k, s) in enumerate(vectors.items())}
@@ -71,7 +72,7 @@ NETS = {
 @pytest.mark.parametrize("name", sorted(NETS))
 def test_the_numpy_actor_gives_the_jax_policys_deterministic_actions(name, tmp_path):
     net, side = NETS[name]
-    obs_size = {"tactile": (2, side, side), "proprio": (6,), "privileged": (3,)}
+    obs_size = {TACTILE_KEY: (2, side, side), "proprio": (6,), "privileged": (3,)}
     ckpt_dir = _saved_checkpoint(tmp_path / "ckpt", obs_size, net)
     out, policy = export.export(ckpt_dir, tmp_path / "policy.npz")
     assert policy.task == "bi_reorient" and policy.config["step"] == 7
@@ -80,7 +81,7 @@ def test_the_numpy_actor_gives_the_jax_policys_deterministic_actions(name, tmp_p
     # far outside the training statistics too, where tanh saturates and a wrong normaliser shows
     obs["proprio"][:4] *= 10.0
     jax_policy = checkpoint.load(ckpt_dir).make_policy(deterministic=True)
-    expected = np.asarray(jax_policy(networks.agent_observation(obs), jax.random.PRNGKey(0))[0])
+    expected = np.asarray(jax_policy(obs, jax.random.PRNGKey(0))[0])
     actions = policy(obs)
     assert actions.shape == (16, 3)
     np.testing.assert_allclose(actions, expected, atol=2e-5, rtol=1e-4)
@@ -100,13 +101,13 @@ def test_a_policy_without_tactile_or_normaliser_exports(tmp_path):
 
 
 def test_wrong_observation_shapes_are_refused(tmp_path):
-    ckpt_dir = _saved_checkpoint(tmp_path / "ckpt", {"tactile": (2, 8, 8), "proprio": (6,), "privileged": (3,)},
+    ckpt_dir = _saved_checkpoint(tmp_path / "ckpt", {TACTILE_KEY: (2, 8, 8), "proprio": (6,), "privileged": (3,)},
                                  TINY_NET)
     _, policy = export.export(ckpt_dir, tmp_path / "p.npz")
     with pytest.raises(ValueError, match="proprio has 5 entries"):
-        policy({"proprio": np.zeros(5), "tactile": np.zeros((2, 8, 8))})
+        policy({"proprio": np.zeros(5), TACTILE_KEY: np.zeros((2, 8, 8))})
     with pytest.raises(ValueError, match=r"\(2, 8, 8\) each"):
-        policy({"proprio": np.zeros(6), "tactile": np.zeros((2, 16, 16))})
+        policy({"proprio": np.zeros(6), TACTILE_KEY: np.zeros((2, 16, 16))})
 
 
 def test_the_numpy_policy_runs_without_jax_imported(tmp_path):

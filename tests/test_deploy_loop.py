@@ -13,6 +13,7 @@ import pytest
 
 from bitouch_mjx import envs, run_robot
 from bitouch_mjx.deploy import arms, camera, fake_mg400, goals, loop, mg400, rigs
+from bitouch_mjx.observation import TACTILE_KEY
 from fake_capture import Capture
 
 REPO = Path(__file__).resolve().parents[1]
@@ -131,9 +132,9 @@ def test_the_loop_sends_the_policys_moves_and_gives_it_what_training_gave(env, b
                                                                 np.deg2rad(30)]])
     np.testing.assert_allclose(seen[0]["proprio"], want, atol=1e-6)
     # The 128² frames reach the policy area-averaged to the env's 8²: arm1's top half 1, the rest 0
-    np.testing.assert_allclose(seen[0]["tactile"][0, :4], 1.0)
-    np.testing.assert_allclose(seen[0]["tactile"][0, 4:], 0.0)
-    np.testing.assert_allclose(seen[0]["tactile"][1], 0.0)
+    np.testing.assert_allclose(seen[0][TACTILE_KEY][0, :4], 1.0)
+    np.testing.assert_allclose(seen[0][TACTILE_KEY][0, 4:], 0.0)
+    np.testing.assert_allclose(seen[0][TACTILE_KEY][1], 0.0)
     # One step per 0.1 s: each wait is the period less the step's 30 ms of (fake) compute; the warm-up's
     # 30 ms came before the first tick
     np.testing.assert_allclose(clock.slept, 0.07, atol=1e-9)

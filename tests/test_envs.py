@@ -10,6 +10,8 @@ import pytest
 from bitouch_mjx import envs
 from bitouch_mjx.envs import bi_gather, bi_lift, bi_push, bi_reorient, geometry
 from bitouch_mjx.envs.wrappers import wrap_for_training
+from bitouch_mjx.envs.base import NONFINITE_METRIC, zero_nonfinite
+from bitouch_mjx.observation import TACTILE_KEY
 
 N = 4
 EPISODE = 25  # short episodes so that "done after the episode length" is seen within the test
@@ -42,7 +44,7 @@ def test_random_rollout_shapes_and_episode_end(task):
     assert env.action_size == ACTION_SIZES[task]
     state = reset(jax.random.split(jax.random.PRNGKey(1), N))
     s = env.config.image_size
-    assert state.obs["tactile"].shape == (N, 2, s, s)
+    assert state.obs[TACTILE_KEY].shape == (N, 2, s, s)
     assert state.obs["proprio"].shape == (N,) + env.observation_size["proprio"]
     assert state.obs["privileged"].shape == (N,) + env.observation_size["privileged"]
     rng = jax.random.PRNGKey(2)
@@ -61,9 +63,9 @@ def test_random_rollout_shapes_and_episode_end(task):
         assert np.all(np.asarray(state.info["episodes_done"])[~ended] == 0)
     assert ended.all(), "every world is done once the episode length is reached"
     assert np.all(np.asarray(state.info["episodes_done"]) >= 1)
-    tactile = np.asarray(state.obs["tactile"])
+    tactile = np.asarray(state.obs[TACTILE_KEY])
     assert tactile.min() >= 0.0 and tactile.max() <= 1.0
-    assert np.asarray(state.metrics["unstable"]).sum() == 0
+    assert np.asarray(state.metrics["unstable"]).sum() == 0 and np.asarray(state.metrics[NONFINITE_METRIC]).sum() == 0
 
 
 def test_bi_lift_random_commands_do_not_throw_the_squeezed_object():
@@ -585,8 +587,8 @@ def test_image_randomisation_reaches_the_tactile_observation():
     keys = jax.random.split(jax.random.PRNGKey(4), 4)
     noisy = envs.make("bi_reorient", image_size=16, randomise=dict(image_noise=0.05))
     plain = envs.make("bi_reorient", image_size=16)
-    seen = np.asarray(jax.jit(jax.vmap(noisy.reset))(keys).obs["tactile"])
-    clean = np.asarray(jax.jit(jax.vmap(plain.reset))(keys).obs["tactile"])
+    seen = np.asarray(jax.jit(jax.vmap(noisy.reset))(keys).obs[TACTILE_KEY])
+    clean = np.asarray(jax.jit(jax.vmap(plain.reset))(keys).obs[TACTILE_KEY])
     # The sensors start clear of the object, so the clean images are 0, and images are clipped to [0, 1]:
     # noise N(0, σ²) shows as max(0, n), positive half the time, with mean σ/√(2π) = 0.0199.
     assert np.all(clean == 0.0)
@@ -665,6 +667,24 @@ def test_bi_reorient_evaluates_on_uniform_goal_angles_and_trains_on_larger_ones(
     monkeypatch.setattr(env, "reset", lambda rng, **kw: seen.append(kw))
     env.eval_reset(jax.random.PRNGKey(0), 3)
     assert seen == [{"angle_bias": 1.0}]
+
+
+def test_the_nan_guard_zeroes_what_is_not_finite_and_counts_the_step():
+    obs = {TACTILE_KEY: jnp.array([[0.5, jnp.nan]]), "proprio": jnp.array([1.0, jnp.inf, -jnp.inf])}
+    clean, reward, counted = zero_nonfinite(obs, jnp.asarray(3.0), False)
+    np.testing.assert_array_equal(clean[TACTILE_KEY], [[0.5, 0.0]])  # the finite entries are kept
+    np.testing.assert_array_equal(clean["proprio"], [1.0, 0.0, 0.0])
+    assert float(reward) == 3.0 and float(counted) == 1.0
+    _, reward, counted = zero_nonfinite({"proprio": jnp.ones(2)}, jnp.asarray(jnp.nan), False)
+    assert float(reward) == 0.0 and float(counted) == 1.0  # a non-finite reward alone counts too
+    finite = {"proprio": jnp.array([0.25, -4.0])}
+    clean, reward, counted = zero_nonfinite(finite, jnp.asarray(-2.0), False)
+    np.testing.assert_array_equal(clean["proprio"], finite["proprio"])
+    assert float(reward) == -2.0 and float(counted) == 0.0
+    # an unstable step (the physics state was sanitised): every observation and the reward are 0
+    clean, reward, counted = zero_nonfinite(finite, jnp.asarray(-2.0), jnp.asarray(True))
+    np.testing.assert_array_equal(clean["proprio"], [0.0, 0.0])
+    assert float(reward) == 0.0 and float(counted) == 0.0
 
 
 def test_bi_reorient_unstable_world_is_reset_and_counted():

@@ -19,6 +19,7 @@ import bitouch_mjx.gym as bgym
 import fake_env
 from bitouch_mjx import envs
 from bitouch_mjx.gym import BiTouchGymEnv, BiTouchVectorEnv
+from bitouch_mjx.observation import TACTILE_KEY
 
 
 SMALL = dict(image_size=8, episode_length=4)
@@ -36,7 +37,7 @@ def make(task, **kwargs):
 
 
 def assert_obs_equal(gym_obs, jax_obs, i=0):
-    assert set(gym_obs) == {"tactile", "proprio"}
+    assert set(gym_obs) == {TACTILE_KEY, "proprio"}
     for key, value in gym_obs.items():
         np.testing.assert_array_equal(value, np.asarray(jax_obs[key])[i], err_msg=key)
 
@@ -51,7 +52,7 @@ def test_check_env(task):
     checker = [str(w.message) for w in caught if "WARN:" in str(w.message)]
     assert checker and [m for m in checker if "infinity" not in m] == []
     assert env.action_space == gymnasium.spaces.Box(-1.0, 1.0, (jax_env.action_size,), np.float32)
-    assert env.observation_space["tactile"] == gymnasium.spaces.Box(0.0, 1.0, (2, 8, 8), np.float32)
+    assert env.observation_space[TACTILE_KEY] == gymnasium.spaces.Box(0.0, 1.0, (2, 8, 8), np.float32)
     assert env.observation_space["proprio"].shape == jax_env.observation_size["proprio"]
     env.reset(seed=3)
     frame = env.render()
@@ -157,15 +158,15 @@ def test_vector_env_resets_only_the_envs_that_ended():
 def test_single_env_is_vector_env_zero_and_returns_the_last_observation():
     single = BiTouchGymEnv(ENDING_TASK, episode_length=2, tactile_dtype="uint8", privileged=True)
     vec = BiTouchVectorEnv(ENDING_TASK, num_envs=1, episode_length=2, tactile_dtype="uint8", privileged=True)
-    assert single.observation_space["tactile"] == gymnasium.spaces.Box(0, 255, (2, 16, 16), np.uint8)
+    assert single.observation_space[TACTILE_KEY] == gymnasium.spaces.Box(0, 255, (2, 16, 16), np.uint8)
     assert single.observation_space["privileged"].shape == (3,)
     obs, info = single.reset(seed=9)
     vobs, _ = vec.reset(seed=9)
     assert info == {"seed": 9}
-    for key in ("tactile", "proprio", "privileged"):
+    for key in (TACTILE_KEY, "proprio", "privileged"):
         np.testing.assert_array_equal(obs[key], vobs[key][0])
     float_obs = jax.vmap(single.jax_env.reset)(jax.random.PRNGKey(9)[None]).obs
-    np.testing.assert_array_equal(obs["tactile"], np.round(np.asarray(float_obs["tactile"][0]) * 255).astype(np.uint8))
+    np.testing.assert_array_equal(obs[TACTILE_KEY], np.round(np.asarray(float_obs[TACTILE_KEY][0]) * 255).astype(np.uint8))
     action = np.array([0.0, 0.3, -0.2, 0.1], np.float32)
     obs, _, terminated, truncated, info = single.step(action)
     assert (terminated, truncated) == (False, False) and set(info) == {"reward_distance", "final_error_mm", "success"}
@@ -174,7 +175,7 @@ def test_single_env_is_vector_env_zero_and_returns_the_last_observation():
     _, _, _, vtruncated, vinfo = vec.step(action[None])
     assert (terminated, truncated) == (False, True) and vtruncated.tolist() == [True]
     # The episode's last observation, not the next episode's first (the vector env returns that one).
-    for key in ("tactile", "proprio", "privileged"):
+    for key in (TACTILE_KEY, "proprio", "privileged"):
         np.testing.assert_array_equal(obs[key], vinfo["final_obs"][0][key])
 
 

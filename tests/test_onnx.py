@@ -8,12 +8,13 @@ import jax
 import numpy as np
 import pytest
 
-pytest.importorskip("onnx")
+onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
 from bitouch_mjx import export_policy  # noqa: E402
 from bitouch_mjx.deploy import export, onnx_policy  # noqa: E402
-from bitouch_mjx.ppo import checkpoint, networks  # noqa: E402
+from bitouch_mjx.observation import PROPRIO_KEY, TACTILE_KEY  # noqa: E402
+from bitouch_mjx.ppo import checkpoint  # noqa: E402
 from test_deploy import NETS, _saved_checkpoint  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -22,14 +23,15 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("name", sorted(NETS))
 def test_the_onnx_actor_gives_the_jax_policys_deterministic_actions(name, tmp_path):
     net, side = NETS[name]
-    obs_size = {"tactile": (2, side, side), "proprio": (6,), "privileged": (3,)}
+    obs_size = {TACTILE_KEY: (2, side, side), PROPRIO_KEY: (6,), "privileged": (3,)}
     ckpt_dir = _saved_checkpoint(tmp_path / "ckpt", obs_size, net)
     out, policy = export.export_onnx(ckpt_dir, tmp_path / "policy.onnx")
     assert out.is_file() and policy.task == "bi_reorient" and policy.config["step"] == 7
+    assert policy.inputs == [PROPRIO_KEY, TACTILE_KEY]  # the graph's inputs are named as the env's observations
     obs = export_policy.random_observations(policy, 16, seed=1)  # around the normaliser read from the graph
     obs["proprio"][:4] *= 10.0
     jax_policy = checkpoint.load(ckpt_dir).make_policy(deterministic=True)
-    expected = np.asarray(jax_policy(networks.agent_observation(obs), jax.random.PRNGKey(0))[0])
+    expected = np.asarray(jax_policy(obs, jax.random.PRNGKey(0))[0])
     actions = policy(obs)
     assert actions.shape == (16, 3) and np.std(expected) > 0.01
     assert np.max(np.abs(actions - expected)) < 1e-5
@@ -55,6 +57,13 @@ def test_the_cli_exports_a_shipped_policy_to_onnx_checked_against_jax(tmp_path, 
     assert float(line.split("differ by at most ")[1].split(";")[0]) < 1e-5
     loaded = onnx_policy.OnnxPolicy.load(out)
     assert loaded.config["env_config"]["image_size"] == 64 and loaded.tactile_shape == (2, 64, 64)
+    # A graph whose image input has another name (e.g. exported when it was 'tactile') is refused, with the fix
+    model = onnx.load(out)
+    model.graph.input[1].name = "tactile"
+    for node in model.graph.node:
+        node.input[:] = ["tactile" if name == TACTILE_KEY else name for name in node.input]
+    with pytest.raises(ValueError, match="export the policy again"):
+        onnx_policy.OnnxPolicy(model.SerializeToString())
     for bad, message in [
         (["--format", "onnx", "--out", str(tmp_path / "x.npz")], "must end in .onnx for --format onnx"),
         (["--format", "tflite", "--out", str(tmp_path / "x.onnx")], "--format must be one of numpy, onnx"),

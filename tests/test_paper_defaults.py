@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from bitouch_mjx import envs
+from bitouch_mjx.observation import TACTILE_KEY
 from bitouch_mjx.ppo import checkpoint, config
 
 DEG = np.pi / 180.0
@@ -220,7 +221,7 @@ def test_the_paper_preset_has_128px_images_and_a_critic_that_sees_what_the_polic
     assert config.ppo_config("bi_push", "paper").env.goal_in_tcp_frame is False
     env = make("bi_gather", privileged_critic=False)
     obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
-    assert set(obs) == {"tactile", "proprio"}
+    assert set(obs) == {TACTILE_KEY, "proprio"}
 
 
 # --- shipped policies keep the task they were trained on ---------------------------------------------

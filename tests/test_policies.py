@@ -9,7 +9,8 @@ import jax
 import numpy as np
 import pytest
 
-from bitouch_mjx.ppo import checkpoint, networks
+from bitouch_mjx.observation import TACTILE_KEY
+from bitouch_mjx.ppo import checkpoint
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
 SHIPPED = sorted(p for p in POLICIES.iterdir() if p.is_dir()) if POLICIES.is_dir() else []
@@ -43,4 +44,4 @@ def test_a_shipped_policy_loads_and_gives_bounded_actions(policy_dir):
     result = json.loads((policy_dir / "eval.json").read_text())
     assert result["task"] == policy_dir.name and result["step"] == ckpt.step
     assert set(ckpt.config["eval_metrics"]) <= set(result["metrics"])
-    assert networks.TACTILE_OBS_KEY in ckpt.config["observation_size"]
+    assert TACTILE_KEY in ckpt.config["observation_size"]  # the key the env's observation has

@@ -18,11 +18,12 @@ import pytest
 import fake_env
 from tiny import NO_CALLBACK, TINY_NET, TINY_SETTINGS, set_args
 from bitouch_mjx import envs
+from bitouch_mjx.observation import PRIVILEGED_KEY, PROPRIO_KEY, TACTILE_KEY
 from bitouch_mjx.ppo import agent_env, checkpoint, compat, config, driver, networks, progress, resolve
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO = TESTS_DIR.parent
-OBS_SIZE = {"tactile": (2, 16, 16), "proprio": (6,), "privileged": (3,)}
+OBS_SIZE = {TACTILE_KEY: (2, 16, 16), PROPRIO_KEY: (6,), PRIVILEGED_KEY: (3,)}
 
 fake_env.register()
 
@@ -30,9 +31,9 @@ fake_env.register()
 def _obs(key, batch=5):
     k1, k2, k3 = jax.random.split(key, 3)
     return {
-        "tactile": jax.random.uniform(k1, (batch,) + OBS_SIZE["tactile"]),
-        "proprio": jax.random.normal(k2, (batch,) + OBS_SIZE["proprio"]),
-        "privileged": jax.random.normal(k3, (batch,) + OBS_SIZE["privileged"]),
+        TACTILE_KEY: jax.random.uniform(k1, (batch,) + OBS_SIZE[TACTILE_KEY]),
+        PROPRIO_KEY: jax.random.normal(k2, (batch,) + OBS_SIZE[PROPRIO_KEY]),
+        PRIVILEGED_KEY: jax.random.normal(k3, (batch,) + OBS_SIZE[PRIVILEGED_KEY]),
     }
 
 
@@ -100,8 +101,10 @@ def test_a_patch_layer_is_a_convolution_whose_kernel_equals_its_stride():
 
 
 def test_tactile_is_left_out_of_the_running_statistics():
-    agent = networks.agent_observation_size(OBS_SIZE)
-    assert networks.TACTILE_OBS_KEY in agent and networks.TACTILE_OBS_KEY.startswith("pixels/")
+    from brax.training.agents.ppo import train as brax_ppo
+
+    # What brax's PPO normalises: every observation key but the images'.
+    assert set(brax_ppo._remove_pixels(_obs(jax.random.PRNGKey(0)))) == {PROPRIO_KEY, PRIVILEGED_KEY}
 
 
 def test_checkpoint_round_trip_gives_identical_actions(tmp_path, tiny_nets):
@@ -113,7 +116,7 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, tiny_nets):
     batch = {"privileged": jax.random.normal(jax.random.PRNGKey(4), (64, 3)) * 2 + 1,
              "proprio": jax.random.normal(jax.random.PRNGKey(5), (64, 6)) * 3 - 2}
     stats = jax.jit(running_statistics.update)(stats, batch)
-    run_config = dict(task=fake_env.FAKE_TASK, observation_size=networks.agent_observation_size(OBS_SIZE),
+    run_config = dict(task=fake_env.FAKE_TASK, observation_size=OBS_SIZE,
                       action_size=4, normalize_observations=True,
                       network=networks.normalised_network_config(TINY_NET), step=123)
     run_config = json.loads(json.dumps(run_config))
@@ -246,7 +249,7 @@ def test_tiny_training_writes_config_checkpoints_and_tensorboard(trained_run):
     # The actor ignores 'privileged', so the policy runs on an env whose privileged vector has grown
     # (randomised scales appended) and acts as it did.
     policy = jax.jit(ckpt.make_policy(deterministic=True))
-    obs = {"tactile": jnp.full((2, 16, 16), 0.3), "proprio": jnp.arange(6.0) / 6, "privileged": jnp.ones(3)}
+    obs = {TACTILE_KEY: jnp.full((2, 16, 16), 0.3), PROPRIO_KEY: jnp.arange(6.0) / 6, PRIVILEGED_KEY: jnp.ones(3)}
     a0, _ = policy(obs, jax.random.PRNGKey(0))
     a1, _ = policy(dict(obs, privileged=jnp.ones(5)), jax.random.PRNGKey(0))
     np.testing.assert_array_equal(np.asarray(a0), np.asarray(a1))
@@ -348,7 +351,7 @@ def test_a_finished_episode_restarts_on_a_freshly_sampled_one():
     assert not np.any(np.isclose(np.asarray(state.info["goal"]), first_goal))
     state = step(state, jnp.zeros((4, 4)))
     assert np.all(np.asarray(state.info["steps"]) == 1)
-    assert networks.TACTILE_OBS_KEY in state.obs and "tactile" not in state.obs
+    assert set(state.obs) == set(env.observation_size)  # the env's own keys, through every wrapper
 
 
 def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
@@ -370,20 +373,6 @@ def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
     assert np.array_equal(first_done, length - offset)
     unstaggered = agent_env.make_wrap_env_fn(("success",))(env, episode_length=length)
     assert np.all(np.asarray(jax.jit(unstaggered.reset)(jax.random.split(jax.random.PRNGKey(0), n)).info["steps"]) == 0)
-
-
-def test_a_non_finite_observation_is_zeroed_and_counted():
-    class NaNEnv(fake_env.FakeTouchEnv):
-        def step(self, state, action):
-            state = super().step(state, action)
-            return state.replace(obs=dict(state.obs, proprio=state.obs["proprio"].at[0].set(jnp.nan)))
-
-    wrapped = agent_env.AgentObservationWrapper(NaNEnv(image_size=8))
-    state = jax.jit(wrapped.reset)(jax.random.PRNGKey(0))
-    assert float(state.metrics[agent_env.NONFINITE_METRIC]) == 0.0
-    state = jax.jit(wrapped.step)(state, jnp.zeros(4))
-    assert float(state.metrics[agent_env.NONFINITE_METRIC]) == 1.0
-    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(state.obs))
 
 
 def test_evaluate_applies_env_settings_on_top_of_the_runs(trained_run, capsys, monkeypatch):

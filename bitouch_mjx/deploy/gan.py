@@ -28,8 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
-from bitouch_mjx.ppo import checkpoint
+import orbax.checkpoint as ocp
 
 CONFIG_NAME, PARAMS_NAME = "gan_config.json", "generator"
 
@@ -176,7 +175,9 @@ def save(path: str | Path, generator_params, config: GanConfig) -> Path:
     if path.exists():
         raise FileExistsError(f"{path} exists; not overwriting it")
     path.mkdir(parents=True)
-    checkpoint.save_arrays(path / PARAMS_NAME, generator_params)
+    arrays = jax.tree_util.tree_map(np.asarray, flax.serialization.to_state_dict(jax.device_get(generator_params)))
+    with ocp.PyTreeCheckpointer() as checkpointer:  # an Orbax pytree of numpy arrays, as PPO's checkpoints
+        checkpointer.save(path / PARAMS_NAME, arrays)
     (path / CONFIG_NAME).write_text(json.dumps(dataclasses.asdict(config), indent=2))
     return path
 
@@ -186,7 +187,8 @@ def load(path: str | Path) -> tuple[Any, GanConfig]:
     config = GanConfig(**json.loads((path / CONFIG_NAME).read_text()))
     template = jax.eval_shape(Generator(config).init, jax.random.PRNGKey(0),
                               jnp.zeros((1, config.image_size, config.image_size)))
-    raw = checkpoint.restore_arrays(path / PARAMS_NAME)
+    with ocp.PyTreeCheckpointer() as checkpointer:
+        raw = checkpointer.restore(path / PARAMS_NAME)  # numpy arrays, as saved
     restored = jax.tree_util.tree_map(lambda t, x: np.asarray(x, t.dtype).reshape(t.shape),
                                       flax.serialization.to_state_dict(template), raw)
     return flax.serialization.from_state_dict(template, restored), config

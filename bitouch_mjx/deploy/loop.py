@@ -31,6 +31,7 @@ import numpy as np
 from bitouch_mjx.deploy import goals as goals_lib
 from bitouch_mjx.deploy.arms import ArmBridge, arm_features
 from bitouch_mjx.envs.geometry import wrap_angle
+from bitouch_mjx.observation import PROPRIO_KEY, TACTILE_KEY
 
 
 def resize(images: np.ndarray, size: int) -> np.ndarray:
@@ -125,7 +126,7 @@ class ControlLoop:
     def _decide(self, raw, tcp, tracker, target):
         tactile = self.prepare(raw)
         proprio = np.concatenate([np.asarray(arm_features(tcp)), tracker.observation(target)])
-        action = np.asarray(self.policy({"proprio": proprio, "tactile": tactile}), np.float32)
+        action = np.asarray(self.policy({PROPRIO_KEY: proprio, TACTILE_KEY: tactile}), np.float32)
         target = self.bridge.integrate(target, action)
         return tactile, proprio, action, target, self.bridge.dobot_poses(target)
 

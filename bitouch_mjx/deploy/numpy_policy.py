@@ -1,7 +1,9 @@
 """A trained policy in plain numpy, for the robot's PC: no JAX, Flax or brax needed to act.
 
     policy = NumpyPolicy.load("bi_reorient.npz")          # written by python -m bitouch_mjx.export_policy
-    action = policy({"proprio": p, "tactile": images})    # (A,) in [-1, 1]; or batched, (B, P) / (B, 2, H, W)
+    action = policy({PROPRIO_KEY: p, TACTILE_KEY: images})    # (A,) in [-1, 1]; or batched, (B, P) / (B, 2, H, W)
+
+The keys are the env's ('proprio', 'pixels/tactile': bitouch_mjx/observation.py).
 
 The file holds the actor's weights, the running mean and std that normalise 'proprio', and the run's
 config (task, env config, network) as JSON. The forward pass mirrors bitouch_mjx.ppo.networks.Actor and
@@ -17,9 +19,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from bitouch_mjx.observation import PROPRIO_KEY, TACTILE_KEY
+
 CONFIG_KEY = "config.json"
 FORMAT = "bitouch_mjx numpy policy v1"
-PROPRIO_KEY, TACTILE_KEY = "proprio", "tactile"
 
 
 def _gelu(x):  # flax's linen.gelu is jax.nn.gelu with its default approximate=True
@@ -75,7 +78,7 @@ class NumpyPolicy:
         self.action_size = int(config["action_size"])
         sizes = {k: tuple(v) for k, v in config["observation_size"].items()}
         self.proprio_size = sizes[PROPRIO_KEY][-1]
-        self.tactile_shape = next((s for k, s in sizes.items() if k.endswith(TACTILE_KEY)), None)
+        self.tactile_shape = sizes.get(TACTILE_KEY)
         self._act = ACTIVATIONS[self.network["activation"]]
 
     @classmethod

@@ -2,7 +2,7 @@
 
     model = onnx_policy.build(numpy_policy)          # an onnx.ModelProto of the same forward pass
     runtime = onnxruntime.InferenceSession(model.SerializeToString())
-    action, = runtime.run(None, {"proprio": p, "tactile": images})   # (B, A); images (B, S, H, W)
+    action, = runtime.run(None, {"proprio": p, "pixels/tactile": images})   # (B, A); images (B, S, H, W)
 
 The graph is built node by node from the weights of a NumpyPolicy (deploy.numpy_policy), whose forward pass
 mirrors bitouch_mjx.ppo.networks.Actor: the same layers in the same order, XLA's SAME padding for the
@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from bitouch_mjx.deploy.numpy_policy import CONFIG_KEY, PROPRIO_KEY, TACTILE_KEY, NumpyPolicy
+from bitouch_mjx.deploy.numpy_policy import CONFIG_KEY, NumpyPolicy
+from bitouch_mjx.observation import PROPRIO_KEY, TACTILE_KEY
 
 OPSET = 17
 ACTION = "action"
@@ -118,8 +119,8 @@ def _encode(g: _Graph, policy: NumpyPolicy, images: str) -> str:
 
 
 def build(policy: NumpyPolicy):
-    """The deterministic actor of `policy` as an onnx.ModelProto: inputs 'proprio' (B, P) and, for a
-    tactile policy, 'tactile' (B, S, H, W), float32; output 'action' (B, A)."""
+    """The deterministic actor of `policy` as an onnx.ModelProto: inputs named as the env's observations,
+    'proprio' (B, P) and, for a tactile policy, 'pixels/tactile' (B, S, H, W), float32; output 'action' (B, A)."""
     import onnx
     from onnx import TensorProto, helper
 
@@ -167,7 +168,11 @@ class OnnxPolicy:
         self.params = {t.name: numpy_helper.to_array(t) for t in graph.initializer if t.name in (MEAN, STD)}
         sizes = {k: tuple(v) for k, v in self.config.get("observation_size", {}).items()}
         self.proprio_size = self.session.get_inputs()[0].shape[-1]
-        self.tactile_shape = next((s for k, s in sizes.items() if k.endswith(TACTILE_KEY)), None)
+        self.tactile_shape = sizes.get(TACTILE_KEY)
+        expected = [PROPRIO_KEY] + ([TACTILE_KEY] if self.tactile_shape is not None else [])
+        if self.inputs != expected:
+            raise ValueError(f"the ONNX graph's inputs are {self.inputs}, not {expected}: export the policy again "
+                             "with python -m bitouch_mjx.export_policy")
 
     @classmethod
     def load(cls, path) -> "OnnxPolicy":
@@ -182,7 +187,7 @@ class OnnxPolicy:
         proprio = np.asarray(obs[PROPRIO_KEY], np.float32)
         single = proprio.ndim == 1
         feed = {PROPRIO_KEY: proprio.reshape(-1, proprio.shape[-1])}
-        if TACTILE_KEY in self.inputs:
+        if self.tactile_shape is not None:
             images = np.asarray(obs[TACTILE_KEY], np.float32)
             feed[TACTILE_KEY] = images.reshape(-1, *images.shape[-3:])
         action = self.session.run([ACTION], feed)[0]

@@ -17,6 +17,7 @@ import numpy as np
 
 from bitouch_mjx.deploy.arms import ArmBridge
 from bitouch_mjx.deploy.mg400 import ROBOT_MODES
+from bitouch_mjx.observation import TACTILE_KEY
 
 # Dobot's robot modes (the guide's RobotMode table) in which the arm runs its queued moves.
 MODES_OK = {5: "enabled", 7: "running"}
@@ -152,7 +153,7 @@ class SimRig:
         return self.bridge.dobot_poses(self.env.world_frame(self.env.measured_tcp(self.state.pipeline_state)))
 
     def images(self) -> np.ndarray:
-        return np.asarray(self.state.obs["tactile"])
+        return np.asarray(self.state.obs[TACTILE_KEY])
 
     def act(self, action, dobot_targets) -> None:
         self.state = self._step(self.state, jnp.asarray(action, jnp.float32))

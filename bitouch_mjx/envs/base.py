@@ -24,6 +24,7 @@ from mujoco import mjx
 from bitouch_mjx.models import layouts, scene
 from bitouch_mjx.models.controller import TcpController
 from bitouch_mjx.models.sim import physics_steps
+from bitouch_mjx.observation import PRIVILEGED_KEY, PROPRIO_KEY, TACTILE_KEY
 
 
 # Twice bi_gather's mean under random commands (8 per world on 8,192 envs): an overflow drops contacts.
@@ -128,11 +129,28 @@ def randomised_scales(config: ml_collections.ConfigDict) -> dict[str, tuple[floa
     return out
 
 
+# 1 on a step where an observation or the reward was not finite (and was zeroed); it shows in the training logs.
+NONFINITE_METRIC = "nonfinite_obs"
+
+
+def zero_nonfinite(obs: dict, reward: jax.Array, unstable) -> tuple[dict, jax.Array, jax.Array]:
+    """The one NaN guard between the physics and the learner, whose parameters a single NaN would all turn
+    into NaN: on an unstable step the observations and the reward are 0 (the state was sanitised, nothing was
+    measured); on any step a non-finite entry is 0. Returns (obs, reward, 1.0 if any entry was not finite)."""
+    nonfinite = ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves((obs, reward))]))
+
+    def clean(x):
+        return jnp.where(unstable, 0.0, jnp.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0))
+
+    return jax.tree.map(clean, obs), clean(reward), nonfinite.astype(jnp.float32)
+
+
 class TaskEnv(Env):
     """The contract of every task env (the four tasks and any registered one): brax's Env API (reset, step,
     observation_size, action_size) and what train, evaluate and the robot loop read of a task; defaults here.
 
-    obs: 'tactile' (2, H, W) images, 'proprio' (P,), and 'privileged' (Q,) when the critic has more.
+    obs: TACTILE_KEY ('pixels/tactile', (2, H, W) images), 'proprio' (P,), and 'privileged' (Q,) when the
+    critic has more (bitouch_mjx/observation.py), every entry finite (`zero_nonfinite`).
     """
 
     config: ml_collections.ConfigDict  # the resolved task config: episode_length, ctrl_dt, reward_config, ...
@@ -290,7 +308,7 @@ class BiTouchEnv(TaskEnv):
                             f"{sorted(info)} became {sorted(stepped)}")
         metrics = jax.tree.map(jnp.zeros_like, {**terms, **metrics})
         metrics["unstable"] = jnp.zeros(())
-        obs = self._obs(data, info, tcp)
+        obs, _, metrics[NONFINITE_METRIC] = zero_nonfinite(self._obs(data, info, tcp), jnp.zeros(()), False)
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -317,8 +335,7 @@ class BiTouchEnv(TaskEnv):
         # The sanitised state is no measurement: an unstable step's task metrics stay at the last step's.
         metrics = {k: jnp.where(unstable, state.metrics[k], v) if k in state.metrics else v for k, v in metrics.items()}
         metrics["unstable"] = unstable.astype(jnp.float32)
-        obs = jax.tree.map(lambda x: jnp.where(unstable, 0.0, x), self._obs(data, info, tcp))
-        reward = jnp.where(unstable, 0.0, jnp.nan_to_num(reward))
+        obs, reward, metrics[NONFINITE_METRIC] = zero_nonfinite(self._obs(data, info, tcp), reward, unstable)
         done = jnp.maximum(done.astype(jnp.float32), unstable.astype(jnp.float32))
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
@@ -416,9 +433,9 @@ class BiTouchEnv(TaskEnv):
         scales = [info["dynamics"][name][None] for name in self._randomised]
         privileged = jnp.concatenate([obj_feats.reshape(-1), force.reshape(-1), self.privileged_goal(info),
                                       info["object"].size.reshape(-1), *scales]).astype(jnp.float32)
-        obs = {"tactile": self.tactile(data, info), "proprio": proprio}
+        obs = {TACTILE_KEY: self.tactile(data, info), PROPRIO_KEY: proprio}
         if self.config.privileged_critic:
-            obs["privileged"] = privileged
+            obs[PRIVILEGED_KEY] = privileged
         return obs
 
     def privileged_goal(self, info):

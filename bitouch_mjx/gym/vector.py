@@ -22,6 +22,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from bitouch_mjx.gym import core
+from bitouch_mjx.observation import PRIVILEGED_KEY, PROPRIO_KEY, TACTILE_KEY
 
 TACTILE_DTYPES = ("float32", "uint8")
 # The image modes whose images lie in [0, 1] (indentation is in mm).
@@ -29,8 +30,9 @@ UNIT_IMAGE_MODES = ("depth", "markers")
 
 
 def observation_space(env, tactile_dtype: str = "float32", privileged: bool = False) -> spaces.Dict:
-    """One env's observation space: `tactile` (2, S, S) images as float32 or uint8 (0-255 for [0, 1]),
-    `proprio` (P,) and, when asked for, the critic's `privileged` (Q,)."""
+    """One env's observation space, keyed as the env's observations (bitouch_mjx/observation.py):
+    'pixels/tactile' (2, S, S) images as float32 or uint8 (0-255 for [0, 1]), 'proprio' (P,) and, when asked
+    for, the critic's 'privileged' (Q,)."""
     if tactile_dtype not in TACTILE_DTYPES:
         raise ValueError(f"tactile_dtype must be one of {', '.join(TACTILE_DTYPES)}, got {tactile_dtype!r}")
     shapes = env.observation_size
@@ -39,12 +41,12 @@ def observation_space(env, tactile_dtype: str = "float32", privileged: bool = Fa
         if not unit:
             raise ValueError(f"tactile_dtype='uint8' needs images in [0, 1] (image_mode {' or '.join(UNIT_IMAGE_MODES)}); "
                              f"image_mode={env.config.image_mode!r} is in mm")
-        tactile = spaces.Box(0, 255, shapes["tactile"], np.uint8)
+        tactile = spaces.Box(0, 255, shapes[TACTILE_KEY], np.uint8)
     else:
-        tactile = spaces.Box(0.0, 1.0 if unit else np.inf, shapes["tactile"], np.float32)
-    parts = {"tactile": tactile, "proprio": spaces.Box(-np.inf, np.inf, shapes["proprio"], np.float32)}
+        tactile = spaces.Box(0.0, 1.0 if unit else np.inf, shapes[TACTILE_KEY], np.float32)
+    parts = {TACTILE_KEY: tactile, PROPRIO_KEY: spaces.Box(-np.inf, np.inf, shapes[PROPRIO_KEY], np.float32)}
     if privileged:
-        parts["privileged"] = spaces.Box(-np.inf, np.inf, shapes["privileged"], np.float32)
+        parts[PRIVILEGED_KEY] = spaces.Box(-np.inf, np.inf, shapes[PRIVILEGED_KEY], np.float32)
     return spaces.Dict(parts)
 
 
@@ -177,7 +179,7 @@ class BiTouchVectorEnv(gymnasium.vector.VectorEnv):
         """The env's observation dict (on the device) as fresh numpy arrays of the observation space."""
         out = {k: np.array(v) for k, v in jax.device_get({k: obs[k] for k in self._obs_keys}).items()}
         if self.tactile_dtype == "uint8":
-            out["tactile"] = to_uint8(out["tactile"])
+            out[TACTILE_KEY] = to_uint8(out[TACTILE_KEY])
         return out
 
     def _frames(self, worlds) -> list[np.ndarray]:

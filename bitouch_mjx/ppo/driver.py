@@ -3,8 +3,7 @@
     result = train("bi_reorient", ppo_config=config.ppo_config("bi_reorient"), logdir="runs/x")
 
 What it adds to `brax.training.agents.ppo.train`:
-- the environment from the registry (`envs.make`) or passed in, with its tactile key renamed so that brax
-  never normalises the images (networks.agent_observation), and a per-episode metrics wrapper that logs
+- the environment from the registry (`envs.make`) or passed in, and a per-episode metrics wrapper that logs
   the task metrics' final values (e.g. success at the end of the episode) rather than brax's sums, and an
   auto-reset that starts each new episode from a fresh reset (brax's replays the first one);
 - every device of every process (brax pmaps over them; distributed.py starts several processes); num_envs
@@ -32,7 +31,7 @@ import numpy as np
 from brax.training.agents.ppo import train as brax_ppo
 
 from bitouch_mjx.ppo import checkpoint, distributed, evaluation, networks
-from bitouch_mjx.ppo.agent_env import NONFINITE_METRIC, UnusedEvalEnv, make_wrap_env_fn
+from bitouch_mjx.ppo.agent_env import UnusedEvalEnv, make_wrap_env_fn
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
 from bitouch_mjx.ppo.resolve import ConfigError, devices_to_use, make_env, planned_env_steps, prepare_run, warp_contacts_for
 
@@ -91,7 +90,7 @@ def train(task: str,
         env = make_env(task, warp_contacts_for(overrides, worlds, worlds))
     final_metrics = evaluation.eval_metric_names(env)
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
-    env_metrics = tuple(reset_shape.metrics.keys()) + (NONFINITE_METRIC,)
+    env_metrics = tuple(reset_shape.metrics.keys())
     headline = evaluation.headline_metric(env)
     episode_length = int(env.config.episode_length)
     if episode_length <= 0:
@@ -106,15 +105,13 @@ def train(task: str,
         logdir.mkdir(parents=True, exist_ok=True)
 
     step_offset = restored.step if restored is not None else 0
-    obs_shapes = reset_shape.obs
-    observation_size = networks.agent_observation_size({k: v.shape for k, v in obs_shapes.items()})
     run_config = _jsonable(dict(
         task=task,
         ppo=ppo_cfg.to_dict(),
         network=networks.normalised_network_config(ppo_cfg.network.to_dict()),
         env_overrides=overrides,
         env_config=env_config,
-        observation_size={k: list(v) for k, v in observation_size.items()},
+        observation_size={k: list(v.shape) for k, v in reset_shape.obs.items()},
         action_size=int(env.action_size),
         normalize_observations=bool(ppo_cfg.normalize_observations),
         eval_metrics=list(final_metrics),

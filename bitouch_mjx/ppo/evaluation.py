@@ -25,7 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-_TACTILE_KEYS = ("tactile", "pixels/tactile")
+from bitouch_mjx.observation import TACTILE_KEY
+
 UNSTABLE = "unstable"
 
 
@@ -222,9 +223,8 @@ def results_json(task: str, results: EpisodeResults, extra: dict[str, Any] | Non
 # --- video ------------------------------------------------------------------------------------------
 
 def _tactile_images(state) -> np.ndarray | None:
-    for key in _TACTILE_KEYS:
-        if isinstance(state.obs, dict) and key in state.obs:
-            return np.asarray(state.obs[key])
+    if isinstance(state.obs, dict) and TACTILE_KEY in state.obs:
+        return np.asarray(state.obs[TACTILE_KEY])
     return None
 
 

@@ -9,9 +9,8 @@ treated as a batch axis, the features are concatenated afterwards, so the encode
 do not depend on the number of sensors. Policy and critic each have their own encoder.
 
 Observation normalisation: brax keeps running statistics for every observation key that does not start
-with 'pixels/'. The environments call the images 'tactile'; the trainer renames that key to
-TACTILE_OBS_KEY ('pixels/tactile', see `agent_observation`) so that the images, already in [0, 1], are
-never normalised, while 'proprio' and 'privileged' may be. The networks accept either name.
+with 'pixels/'. The environments call the images TACTILE_KEY ('pixels/tactile', bitouch_mjx/observation.py),
+so the images, already in [0, 1], are never normalised, while 'proprio' and 'privileged' may be.
 """
 from __future__ import annotations
 
@@ -26,10 +25,7 @@ from brax.training import types
 from brax.training.agents.ppo import networks as ppo_networks
 from flax import linen
 
-ENV_TACTILE_KEY = "tactile"
-TACTILE_OBS_KEY = "pixels/tactile"
-PROPRIO_KEY = "proprio"
-PRIVILEGED_KEY = "privileged"
+from bitouch_mjx.observation import PRIVILEGED_KEY, PROPRIO_KEY, TACTILE_KEY
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "swish": linen.swish,
@@ -55,19 +51,6 @@ DEFAULT_NETWORK_CONFIG: dict[str, Any] = dict(
     distribution_type="tanh_normal",  # 'tanh_normal' (actions squashed to [-1, 1]) or 'normal'
     init_noise_std=1.0,  # 'normal' only: initial action std
 )
-
-
-def agent_observation(obs: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
-    """The environment's observation dict with 'tactile' renamed to TACTILE_OBS_KEY (works batched)."""
-    obs = dict(obs)
-    if ENV_TACTILE_KEY in obs:
-        obs[TACTILE_OBS_KEY] = obs.pop(ENV_TACTILE_KEY)
-    return obs
-
-
-def agent_observation_size(observation_size: Mapping[str, Any]) -> dict[str, tuple[int, ...]]:
-    sizes = {k: tuple(v) if isinstance(v, (tuple, list)) else (int(v),) for k, v in observation_size.items()}
-    return agent_observation(sizes)
 
 
 class MLP(linen.Module):
@@ -139,11 +122,10 @@ class _Trunk(linen.Module):
         act = ACTIVATIONS[cfg["activation"]]
         features = [MLP(tuple(cfg["proprio_hidden_sizes"]), act, name="proprio_mlp")(obs[PROPRIO_KEY])]
         if self.use_tactile:
-            tactile = obs[TACTILE_OBS_KEY] if TACTILE_OBS_KEY in obs else obs[ENV_TACTILE_KEY]
             features.append(TactileEncoder(
                 tuple(cfg["tactile_channels"]), tuple(cfg["tactile_kernel_sizes"]), tuple(cfg["tactile_strides"]),
                 int(cfg["tactile_feature_size"]), float(cfg["tactile_scale"]), cfg["tactile_encoder"],
-                name="tactile_encoder")(tactile))
+                name="tactile_encoder")(obs[TACTILE_KEY]))
         if self.use_privileged:
             features.append(
                 MLP(tuple(cfg["privileged_hidden_sizes"]), act, name="privileged_mlp")(obs[PRIVILEGED_KEY]))
@@ -182,8 +164,8 @@ class Critic(linen.Module):
 
 
 def _preprocess(obs, processor_params, preprocess_observations_fn):
-    """Rename the images' key and normalise the vector observations with the running statistics."""
-    obs = agent_observation(obs)
+    """The vector observations normalised with the running statistics; the images as they are."""
+    obs = dict(obs)
     mean = getattr(processor_params, "mean", None)
     for key in (PROPRIO_KEY, PRIVILEGED_KEY):
         if key in obs and isinstance(mean, Mapping) and key in mean:
@@ -197,7 +179,7 @@ def make_ppo_networks(
     preprocess_observations_fn: types.PreprocessObservationFn = types.identity_observation_preprocessor,
     **network_config: Any,
 ) -> ppo_networks.PPONetworks:
-    """brax network factory: `observation_size` maps obs keys to shapes (either tactile key name)."""
+    """brax network factory: `observation_size` maps obs keys (bitouch_mjx/observation.py) to shapes."""
     unknown = set(network_config) - set(DEFAULT_NETWORK_CONFIG)
     if unknown:
         raise ValueError(f"unknown network config keys: {sorted(unknown)}")
@@ -208,8 +190,8 @@ def make_ppo_networks(
         raise ValueError("tactile_channels, tactile_kernel_sizes and tactile_strides must have one entry per layer")
     if cfg["activation"] not in ACTIVATIONS:
         raise ValueError(f"unknown activation {cfg['activation']!r}; choose from {sorted(ACTIVATIONS)}")
-    sizes = agent_observation_size(observation_size)
-    use_tactile = TACTILE_OBS_KEY in sizes
+    sizes = {k: tuple(v) if isinstance(v, (tuple, list)) else (int(v),) for k, v in observation_size.items()}
+    use_tactile = TACTILE_KEY in sizes
     use_privileged = PRIVILEGED_KEY in sizes
 
     if cfg["distribution_type"] == "tanh_normal":
