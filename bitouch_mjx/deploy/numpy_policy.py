@@ -1,9 +1,9 @@
 """A trained policy in plain numpy, for the robot's PC: no JAX, Flax or brax needed to act.
 
     policy = NumpyPolicy.load("bi_reorient.npz")          # written by python -m bitouch_mjx.export_policy
-    action = policy({PROPRIO_KEY: p, TACTILE_KEY: images})    # (A,) in [-1, 1]; or batched, (B, P) / (B, 2, H, W)
+    action = policy({"proprio": p, "pixels/tactile": images})   # (A,) in [-1, 1]; or batched, (B, P) / (B, 2, H, W)
 
-The keys are the env's ('proprio', 'pixels/tactile': bitouch_mjx/observation.py).
+The keys are the env's observation keys (bitouch_mjx/observation.py).
 
 The file holds the actor's weights, the running mean and std that normalise 'proprio', and the run's
 config (task, env config, network) as JSON. The forward pass mirrors bitouch_mjx.ppo.networks.Actor and

@@ -150,7 +150,8 @@ class TaskEnv(Env):
     observation_size, action_size) and what train, evaluate and the robot loop read of a task; defaults here.
 
     obs: TACTILE_KEY ('pixels/tactile', (2, H, W) images), 'proprio' (P,), and 'privileged' (Q,) when the
-    critic has more (bitouch_mjx/observation.py), every entry finite (`zero_nonfinite`).
+    critic has more (bitouch_mjx/observation.py). Observations and reward must be finite: nothing between
+    the env and the learner checks them again (BiTouchEnv's step ends in `zero_nonfinite`).
     """
 
     config: ml_collections.ConfigDict  # the resolved task config: episode_length, ctrl_dt, reward_config, ...
