@@ -29,7 +29,7 @@ def main():
                    help="env config key, as evaluate's --set; repeatable")
     args = p.parse_args()
     try:  # typed and resolved as evaluate's --set (dotted keys such as reward_config.scales.progress too)
-        overrides = cli.env_overrides(args.task, args.settings)
+        overrides = resolve.resolve(args.task, settings=args.settings, env_only=True).env_overrides
     except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     env = envs.make(args.task, worlds=args.episodes, image_size=args.image_size, **overrides)

@@ -41,7 +41,8 @@ def main():
     if args.proprio_only and args.action != "steer":
         p.error("--proprio-only steers: it goes with --action steer")
     try:
-        overrides = cli.env_overrides("bi_gather", args.settings, {"action": "forward"} if args.action == "steer" else {})
+        overrides = resolve.resolve("bi_gather", settings=args.settings, env={"action": "forward"} if args.action == "steer" else {},
+                                    env_only=True).env_overrides
     except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     overrides = {"tactile_enabled": False, **overrides}  # the script steers by the true state
@@ -100,10 +101,10 @@ def main():
           f"evaluate's episodes from seed {args.seed}, {c.episode_length} steps): success {steps.size}/{args.episodes}",
           end="")
     print(f"; steps to success {steps.mean():.0f} (min {steps.min()}, max {steps.max()})" if steps.size else "")
-    # Both sensors pushing straight close the gap by at most 2 x their forward speed x ctrl_dt a step: far
+    # Both sensors pushing straight close the gap by at most 2 x their forward speed x ctrl_dt_s a step: far
     # starts run out of time.
     forward = cfg.x_offset if args.action == "paper" else 1.0
-    closing = 2 * forward * c.max_speed_mps * c.ctrl_dt * 1000
+    closing = 2 * forward * c.max_speed_mps * c.ctrl_dt_s * 1000
     reach = closing * c.episode_length + c.success_distance_m * 1000
     print(f"start distance {gap.mean():.0f} ± {gap.std():.0f} mm; the gap closes by at most {closing:.1f} mm a step, "
           f"so starts beyond {reach:.0f} mm (ε = {c.success_distance_m * 1000:.0f} mm) are out of reach: "

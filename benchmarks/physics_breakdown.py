@@ -1,7 +1,7 @@
 """Where an MJX physics substep's time goes (a benchmark, not a test): the task's substeps per env step,
 timed for the scene as built and for variants that each drop or change one part of the step.
 
-    python benchmarks/physics_breakdown.py --task bi_reorient --num-envs 8192 --set sim_dt=0.0142857
+    python benchmarks/physics_breakdown.py --task bi_reorient --num-envs 8192 --set sim_dt_s=0.0142857
 
 Every variant starts from the same states (the task's worlds after --warmup random-action env steps) and
 holds their servo set-points for one env step's substeps. Per variant: physics substeps/s, and how far its
@@ -104,7 +104,7 @@ def main() -> None:
     p.add_argument("--json")
     args = p.parse_args()
     try:
-        overrides = cli.env_overrides(args.task, args.settings, {"tactile_enabled": False})
+        overrides = resolve.resolve(args.task, settings=args.settings, env={"tactile_enabled": False}, env_only=True).env_overrides
     except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     env = envs.make(args.task, worlds=args.num_envs, **overrides)

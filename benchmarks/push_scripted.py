@@ -38,7 +38,7 @@ def main():
     if args.look_ahead <= 0:
         p.error("--look-ahead must be positive")
     try:
-        overrides = cli.env_overrides("bi_push", args.settings)
+        overrides = resolve.resolve("bi_push", settings=args.settings, env_only=True).env_overrides
     except (cli.UsageError, resolve.ConfigError) as e:
         p.error(str(e))
     overrides = {"tactile_enabled": False, **overrides}

@@ -183,7 +183,7 @@ def main(argv=None) -> int:
     with cli.quiet_stdout():
         import jax
 
-        from bitouch_mjx.ppo import driver
+        from bitouch_mjx.ppo import driver, resolve
     if "warp" in impls:
         import warp as wp
 
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
             wp.config.log_level = wp.LOG_WARNING
     cli.use_compilation_cache()
     base = {"tactile_enabled": args.images == "on"}
-    overrides = cli.env_overrides(args.task, args.settings, base)
+    overrides = resolve.resolve(args.task, settings=args.settings, env=base, env_only=True).env_overrides
     out = dict(task=args.task, overrides=overrides, backend=jax.default_backend(),
                devices=[str(d) for d in jax.local_devices()], versions=driver.versions(), bench=[])
     for impl in impls:

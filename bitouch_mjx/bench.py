@@ -5,7 +5,7 @@ and PPO training steps/s. Prints JSON (and writes it with --json).
     python -m bitouch_mjx.bench --tasks bi_push --num-envs 1024,8192 --image-size 128 --json bench.json
     python -m bitouch_mjx.bench --no-train --images on
     python -m bitouch_mjx.bench --tasks bi_reorient --num-envs 8192,32768 --steps 10 --images on --image-size 128 \
-        --no-train --set sim_dt=0.0142857                         # any env config key, as train's --set
+        --no-train --set sim_dt_s=0.0142857                         # any env config key, as train's --set
 
 Env steps/s: a jitted scan of --steps vmapped env steps with uniform random actions, timed after a first
 (compiling) run; steps/s = num_envs x steps / wall clock. "images off" sets the env key tactile_enabled to
@@ -22,6 +22,7 @@ time only with a cold compilation cache (`JAX_COMPILATION_CACHE_DIR=` turns the 
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 import sys
@@ -57,7 +58,7 @@ def build_parser() -> cli.OneLineParser:
     p.add_argument("--train-num-envs", type=cli.positive_int, help="num_envs for training (default: the preset's)")
     p.add_argument("--train-timesteps", type=cli.positive_int, help="training env steps (default 3 epochs' worth)")
     p.add_argument("--set", dest="settings", action="append", type=cli.key_value, default=[], metavar="KEY=VALUE",
-                   help="env config key for every benchmarked env (e.g. sim_dt=0.0142857); repeatable")
+                   help="env config key for every benchmarked env (e.g. sim_dt_s=0.0142857); repeatable")
     p.add_argument("--json", dest="json_path", type=Path)
     return p
 
@@ -149,12 +150,11 @@ def learner_only_env(env):
     return LearnerOnly()
 
 
-def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | None, overrides: dict,
-                learner_only: bool = False) -> dict:
-    from bitouch_mjx import envs
-    from bitouch_mjx.ppo import config as ppo_config_lib, driver, resolve
+def bench_train(run, preset: str, num_envs: int | None, timesteps: int | None, learner_only: bool = False) -> dict:
+    """One training row of `run` (a resolve.resolve of the task and preset), resized to `num_envs` and 3 epochs."""
+    from bitouch_mjx.ppo import driver, resolve
 
-    cfg = ppo_config_lib.ppo_config(task, preset)
+    cfg = run.ppo.copy_and_resolve_references()
     if num_envs is not None:
         cfg.num_envs = num_envs
         if (cfg.batch_size * cfg.num_minibatches) % num_envs:
@@ -165,18 +165,16 @@ def bench_train(task: str, preset: str, num_envs: int | None, timesteps: int | N
     cfg.num_evals = 4  # 3 epochs: the first compiles, the other two are timed
     cfg.num_timesteps = timesteps or 3 * per_update
     cfg.num_eval_episodes = 0
-    if learner_only:
-        # The env the training would build (its preset's env section and the overrides), then its stand-in.
-        _, make_overrides, _, _ = resolve.prepare_run(task, cfg, overrides)
-        stand_in = learner_only_env(envs.make(task, **make_overrides))
-        result = driver.train(task, cfg, logdir=None, show_progress=False, env=stand_in)
-    else:
-        result = driver.train(task, cfg, overrides, logdir=None, show_progress=False)
-    return dict(task=task, preset=preset, physics="none" if learner_only else "task", num_envs=int(cfg.num_envs),
+    resolve.check_config(cfg)
+    run = dataclasses.replace(run, ppo=cfg)
+    # The learner alone: the env the training would build, then its stand-in.
+    stand_in = learner_only_env(run.make_env()) if learner_only else None
+    result = driver.train(run, logdir=None, show_progress=False, env=stand_in)
+    return dict(task=run.task, preset=preset, physics="none" if learner_only else "task", num_envs=int(cfg.num_envs),
                 env_steps=result.env_steps,
                 wall_clock_s=result.wall_clock_s, env_steps_per_s_overall=result.env_steps_per_s,
                 env_steps_per_s_after_first_epoch=result.env_steps_per_s_after_first_epoch,
-                overrides=_plain(overrides), ok=True,
+                overrides=_plain(run.env_overrides), ok=True,
                 last_episode_metrics={k: v for k, v in result.metrics.items() if k.startswith("episode/")})
 
 
@@ -193,11 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         from bitouch_mjx.ppo import driver, resolve
     cli.use_compilation_cache()
 
-    tasks = tuple(envs.task_names())
-    chosen = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else tasks
-    unknown = [t for t in chosen if t not in tasks]
-    if unknown or not chosen:
-        return cli.fail(PROG, f"unknown task(s) {', '.join(unknown) or '(none)'}; choose from {', '.join(tasks)}")
+    chosen = tuple(t.strip() for t in args.tasks.split(",")) if args.tasks else envs.task_names()
     on_cpu = jax.default_backend() == "cpu"
     num_envs_list = args.num_envs or (CPU_NUM_ENVS if on_cpu else GPU_NUM_ENVS)
     preset = args.preset or ("cpu" if on_cpu else "full")
@@ -210,19 +204,19 @@ def main(argv: list[str] | None = None) -> int:
         env=[],
         train=[],
     )
-    bases = {}
+    runs = {}
     for task in chosen:  # every bad --set fails here, before anything runs
-        default = envs.default_config(task)
-        base = {"image_size": args.image_size} if args.image_size is not None and "image_size" in default else {}
-        try:
-            bases[task] = default, cli.env_overrides(task, args.settings, base)
+        settings = [*([("image_size", args.image_size)] if args.image_size is not None else []), *args.settings]
+        try:  # the env rows: the task's env with --set; the training rows: the preset's run with --set
+            runs[task] = (resolve.resolve(task, settings=settings, env_only=True), resolve.resolve(task, preset, settings, env_only=True))
         except cli.SettingsHelp as e:
             print(f"{task}: {e}")
             return 0
-        except (cli.UsageError, resolve.ConfigError) as e:
+        except resolve.ConfigError as e:
             return cli.fail(PROG, f"{task}: {e}")
     for task in chosen:
-        default, base = bases[task]
+        env_run, train_run = runs[task]
+        base, default = env_run.env_overrides, env_run.env
         variants = []
         if args.images in ("both", "on"):
             variants.append(("on", dict(base, tactile_enabled=True) if "tactile_enabled" in default else dict(base)))
@@ -243,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
                 _progress(row)
         for learner_only in (() if args.no_train else (False, True)):
             try:
-                row = bench_train(task, preset, args.train_num_envs, args.train_timesteps, dict(base), learner_only)
+                row = bench_train(train_run, preset, args.train_num_envs, args.train_timesteps, learner_only)
             except Exception as e:  # noqa: BLE001
                 row = dict(task=task, preset=preset, ok=False, error=f"{type(e).__name__}: {e}".splitlines()[0])
             out["train"].append(row)

@@ -47,25 +47,12 @@ def replaced_key_notes(env, set_keys) -> list[str]:
             if key in set_keys and eval_key not in set_keys]
 
 
-def eval_overrides(run_config: dict, settings, nominal: bool = False) -> dict:
-    """The env overrides that evaluate uses for a run: the training run's (checkpoint.run_env_overrides; less
-    its randomisation when `nominal`), then the `--set` pairs. Raises cli.UsageError or resolve.ConfigError
-    for a bad key or value."""
-    from bitouch_mjx.ppo import checkpoint
-
-    base = checkpoint.run_env_overrides(run_config)
-    if nominal:
-        base.pop("randomise", None)
-    return cli.env_overrides(run_config["task"], settings, base)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     with cli.quiet_stdout():
         import numpy as np
 
-        from bitouch_mjx import envs
-        from bitouch_mjx.ppo import checkpoint, evaluation, resolve
+        from bitouch_mjx.ppo import evaluation, resolve
     cli.use_compilation_cache()
 
     try:
@@ -74,18 +61,10 @@ def main(argv: list[str] | None = None) -> int:
             cli.check_output_path(args.video, "--video", cli.VIDEO_SUFFIXES, create_parents=True)
         if args.json_path is not None:
             cli.check_output_path(args.json_path, "--json", create_parents=True)
-        try:
-            ckpt = checkpoint.load(args.checkpoint, checkpoint.RUN_KEYS)
-        except checkpoint.CheckpointError as e:
-            raise cli.UsageError(str(e)) from None
-        task = ckpt.config["task"]
-        if task not in envs.task_names():
-            raise cli.UsageError(f"the checkpoint's task {task!r} is not available here")
-        overrides = eval_overrides(ckpt.config, args.settings, nominal=args.nominal)
-        try:
-            env = envs.make(task, **overrides)
-        except (ValueError, KeyError, TypeError) as e:
-            raise cli.UsageError(f"cannot build env {task} with {overrides}: {e}") from None
+        # The training run's env (less its randomisation with --nominal), then --set: resolved once.
+        run = resolve.resolve(checkpoint=args.checkpoint, settings=args.settings, nominal=args.nominal, env_only=True)
+        ckpt = run.load_checkpoint()
+        env = run.make_env()
     except cli.SettingsHelp as e:
         print(str(e))
         return 0
@@ -96,14 +75,11 @@ def main(argv: list[str] | None = None) -> int:
     set_keys = {k.removeprefix("env.") for k, _ in args.settings}
     for line in replaced_key_notes(env, set_keys):
         print(f"{PROG}: note: {line}", file=sys.stderr)
-    if "warp_naconmax" not in set_keys or not int(overrides.get("warp_naconmax", 0) or 0):
+    if run.env.get("impl") == "warp" and ("warp_naconmax" not in set_keys or not run.env.warp_naconmax):
         # The training run's contacts per world (its worlds per device), for one world per episode here.
         worlds = int(ckpt.config["ppo"]["num_envs"]) // max(int(ckpt.config.get("devices", 1)), 1)
-        scaled = resolve.warp_contacts_for(overrides, worlds, episodes)
-        if scaled != overrides:
-            overrides = scaled
-            env = envs.make(task, **overrides)
-    episode_length = int(env.config.episode_length)
+        env = run.make_env(episodes, worlds)
+    task, episode_length = run.task, int(env.config.episode_length)
     metric_names = evaluation.eval_metric_names(env)
     from brax.training.agents.ppo import networks as ppo_networks
 
@@ -113,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     results = runner.run(ckpt.params, seed=args.seed)
     groups = env.eval_groups
     data = evaluation.results_json(task, results, extra=dict(checkpoint=str(ckpt.path), step=ckpt.step,
-                                                             seed=args.seed, env_overrides=overrides),
+                                                             seed=args.seed, env_overrides=_overrides(env, run)),
                                    groups=groups)
     finite = all(np.all(np.isfinite(v)) for v in results.metrics.values())
     print(evaluation.markdown_table(task, results, metric_names))
@@ -126,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(json.dumps(data, indent=2, sort_keys=True))
     if args.video is not None:
-        ctrl_dt = float(env.config.ctrl_dt)
+        ctrl_dt = float(env.config.ctrl_dt_s)
         try:
             frames = evaluation.compose_frames(results.trajectory, evaluation.scene_render_fn(env))
         except Exception as e:  # noqa: BLE001 - no GL here, say: the tactile images alone still make a video
@@ -144,6 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     if not finite:
         print(f"{PROG}: warning: some metrics are not finite", file=sys.stderr)
     return 0
+
+
+def _overrides(env, run) -> dict:
+    """The env overrides evaluated with, as the json records them: the run's and --set's, and the Warp
+    contact buffer it was sized to."""
+    if env.config.get("impl") == "warp" and env.config.warp_naconmax != run.env.warp_naconmax:
+        return dict(run.env_overrides, warp_naconmax=int(env.config.warp_naconmax))
+    return run.env_overrides
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ from bitouch_mjx.ppo import cli
 
 PROG = "python -m bitouch_mjx.run_robot"
 # The settings that decide what an action does and what the policy sees: a policy runs only with its own.
-CONTROL_KEYS = ("ctrl_dt", "max_speed_mps", "max_yaw_rate_dps", "base_spacing_m", "lift_speed_mps", "image_mode",
+CONTROL_KEYS = ("ctrl_dt_s", "max_speed_mps", "max_yaw_rate_radps", "base_spacing_m", "lift_speed_mps", "image_mode",
                 "image_size")
 TRACKING_LIMIT = (5.0, 5.0)  # mm, degrees: a measured TCP this far from its target stops the run
 ARM_HOSTS = ("192.168.1.6", "192.168.2.6")  # the controllers' LAN1 and LAN2 defaults, one arm on each
@@ -174,7 +174,7 @@ def policy_env(policy):
         raise cli.UsageError(f"the policy's task {policy.task!r} is not known here") from None
     except ValueError as e:
         raise cli.UsageError(f"cannot rebuild the policy's env: {e}") from None
-    trained = policy.config.get("env_config", {})
+    trained = checkpoint.with_current_names(policy.config).get("env_config", {})
     for key in CONTROL_KEYS:
         if key in trained and key in env.config and not _same(env.config[key], trained[key]):
             raise cli.UsageError(f"{key} is {env.config[key]} here but {trained[key]} in the policy's training")
@@ -241,7 +241,7 @@ def build_loop(args, policy, env, opened: list):
     kg, centre = rigs.sensor_payload(env.mj_model)
     rig.prepare(kg if args.payload_kg is None else args.payload_kg, payload_centre(args) or centre)
     return loop.ControlLoop(policy, bridge, rig, loop.tracker_factory(env, objects, **goal), translate=translate,
-                            objects=objects, period_s=float(env.config.ctrl_dt), max_tracking_error=TRACKING_LIMIT), rig
+                            objects=objects, period_s=float(env.config.ctrl_dt_s), max_tracking_error=TRACKING_LIMIT), rig
 
 
 def load_gan(path: Path, size: int, what: str):

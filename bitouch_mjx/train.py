@@ -59,71 +59,25 @@ def main(argv: list[str] | None = None) -> int:
     except cli.UsageError as e:
         return cli.fail(PROG, str(e))
     with cli.quiet_stdout():
-        from bitouch_mjx import envs
-        from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, driver, resolve
+        from bitouch_mjx.ppo import checkpoint, driver, resolve
     cli.use_compilation_cache()
 
     try:
         # Resume: where from, and the run dir that new checkpoints go to.
         restore_from = None
-        restored_config = None
         if args.resume is not None:
-            if args.resume is True:
-                if args.logdir is None:
-                    raise cli.UsageError("--resume without DIR needs --logdir (the run to continue)")
-                restore_from = args.logdir
-            else:
-                restore_from = Path(args.resume)
-            try:
-                ckpt_dir = checkpoint.resolve(restore_from)
-                restored_config = checkpoint.read_config(ckpt_dir, checkpoint.RUN_KEYS)
-            except checkpoint.CheckpointError as e:
-                raise cli.UsageError(str(e)) from None
-            if args.logdir is None and ckpt_dir.parent.name == checkpoint.CHECKPOINTS_DIR:
-                args.logdir = ckpt_dir.parent.parent  # the run it belongs to; a lone checkpoint starts a new run
-            if args.task is None:
-                args.task = restored_config["task"]
-        args.task = args.task or DEFAULT_TASK
-        tasks = envs.task_names()
-        if args.task not in tasks:
-            raise cli.UsageError(f"unknown task {args.task!r}; choose from {', '.join(tasks) or '(none registered)'}")
-
-        # PPO config: the preset (or the resumed run's), then the flags, then --set. A resumed run keeps
-        # its env (its overrides include its preset's env section), --preset or not; --set changes it.
-        if restored_config is not None and args.preset is None:
-            import ml_collections
-
-            # Keys added since the checkpoint was written take their defaults.
-            ppo_cfg = ml_collections.ConfigDict(
-                {**ppo_config_lib.ppo_config(args.task, "cpu").to_dict(), **restored_config["ppo"]})
-        else:
-            ppo_cfg = ppo_config_lib.ppo_config(args.task, args.preset or "cpu")
-        env_overrides = {}
-        if restored_config is not None:
-            env_overrides = _continue_curriculum(checkpoint.run_env_overrides(restored_config), restored_config)
-            with ppo_cfg.unlocked():
-                ppo_cfg.env = {}
-        for key in ("num_envs", "num_timesteps", "seed", "max_minutes"):
-            if getattr(args, key) is not None:
-                ppo_cfg[key] = getattr(args, key)
-        env_default = envs.default_config(args.task)
-        if args.image_mode is not None:
-            env_overrides["image_mode"] = args.image_mode
-        if args.image_size is not None:
-            env_overrides["image_size"] = args.image_size
-        for key in ("image_mode", "image_size"):
-            if key in env_overrides and key not in env_default:
-                raise cli.UsageError(f"task {args.task} has no env config key {key!r}")
-        env_settings = cli.split_settings(args.settings, ppo_cfg, env_default)
-        env_overrides.update(cli.coerce_env_settings(env_settings, env_default))
-
-        logdir = args.logdir or Path("runs") / f"{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
-        try:
-            checkpoint.check_logdir(logdir, None if restored_config is None else int(restored_config.get("step", 0)))
-        except checkpoint.CheckpointError as e:
-            raise cli.UsageError(str(e)) from None
-        # Everything that can be checked before building the env (nothing is written before this passes).
-        resolve.prepare_run(args.task, ppo_cfg, env_overrides, None)
+            if args.resume is True and args.logdir is None:
+                raise cli.UsageError("--resume without DIR needs --logdir (the run to continue)")
+            restore_from = args.logdir if args.resume is True else Path(args.resume)
+        # The preset (or the resumed run's config), then the flags, then --set: all resolved here, once.
+        flags = [(key, getattr(args, key)) for key in ("num_envs", "num_timesteps", "seed", "max_minutes",
+                                                       "image_mode", "image_size") if getattr(args, key) is not None]
+        run = resolve.resolve(args.task or (None if restore_from else DEFAULT_TASK), args.preset,
+                              [*flags, *args.settings], checkpoint=restore_from, resume=restore_from is not None)
+        ppo_cfg = run.ppo
+        if run.checkpoint is not None and args.logdir is None and run.checkpoint.parent.name == checkpoint.CHECKPOINTS_DIR:
+            args.logdir = run.checkpoint.parent.parent  # the run it belongs to; a lone checkpoint starts a new run
+        logdir = args.logdir or Path("runs") / f"{run.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     except cli.SettingsHelp as e:
         print(str(e))
         return 0
@@ -135,17 +89,16 @@ def main(argv: list[str] | None = None) -> int:
     if planned != ppo_cfg.num_timesteps:  # a resumed run keeps its num_evals, so this can be far off
         steps += f" (brax runs {planned:,}: whole training steps in each epoch; --set num_evals sets the epochs)"
     if distributed.is_primary():
-        print(f"training {args.task}: {ppo_cfg.num_envs} envs, {steps}, {resolve.devices_to_use(ppo_cfg)} "
+        print(f"training {run.task}: {ppo_cfg.num_envs} envs, {steps}, {resolve.devices_to_use(ppo_cfg)} "
               f"device(s){distributed.in_each_process()} ({_backend()}), logdir {logdir}", flush=True)
     try:
-        result = driver.train(args.task, ppo_cfg, env_overrides, logdir, restore_from=restore_from,
-                              show_progress=not args.no_progress)
+        result = driver.train(run, logdir=logdir, show_progress=not args.no_progress)
     except resolve.ConfigError as e:
         return cli.fail(PROG, str(e))
     except Exception as e:  # XLA's out-of-memory error has no class of its own to catch
         if "RESOURCE_EXHAUSTED" not in str(e):
             raise
-        size = env_overrides.get("image_size", ppo_cfg.env.get("image_size", env_default.get("image_size")))
+        size = run.env.get("image_size")
         return cli.fail(PROG, f"out of device memory with {ppo_cfg.num_envs} envs and {size}² tactile images "
                               f"(an H100 trains 8192 envs at 64², not at 128²); lower --num-envs or --image-size")
     if not distributed.is_primary():
@@ -156,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"stopped by --max-minutes {ppo_cfg.max_minutes:g} before {ppo_cfg.num_timesteps:,} steps")
     print(f"done: {result.env_steps:,} env steps in {result.wall_clock_s:.1f} s "
           f"({result.env_steps_per_s:,.0f} env steps/s overall{steady})")
-    for line in achievement_lines(args.task, result.metrics, result.total_env_steps):
+    for line in achievement_lines(run.task, result.metrics, result.total_env_steps):
         print(line)
     if result.checkpoint is not None:
         print(f"checkpoint: {result.checkpoint}")
@@ -203,20 +156,6 @@ def achievement_lines(task: str, metrics: dict, total_env_steps: int) -> list[st
                      f"evaluation episodes (docs/results.md); a run of the cpu preset checks the whole path "
                      f"(training, checkpoints, evaluation) and is not expected to get near it")
     return lines
-
-
-def _continue_curriculum(env_overrides: dict, restored_config: dict) -> dict:
-    """A resumed run's env overrides, with bi_gather's one-run curriculum taken on from where it stopped."""
-    first = int(env_overrides.get("gum_objects_episodes", 0))
-    if first <= 0:
-        return env_overrides
-    from bitouch_mjx.envs import bi_gather
-    from bitouch_mjx.ppo import checkpoint
-
-    trained = int(restored_config.get("step", 0)) - checkpoint.start_step(restored_config)
-    left = bi_gather.objects_episodes_left(first, trained, int(restored_config["ppo"]["num_envs"]),
-                                           int(restored_config["env_config"]["episode_length"]))
-    return {**env_overrides, "gum_objects_episodes": left}
 
 
 def _backend() -> str:

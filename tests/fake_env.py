@@ -30,7 +30,7 @@ def default_config() -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict(
         dict(
             episode_length=20,  # env steps per episode
-            ctrl_dt=0.1,  # s per env step
+            ctrl_dt_s=0.1,  # s per env step
             image_mode="depth",
             image_size=16,  # pixels per image side
             tactile_enabled=True,  # False: tactile images are all zero (no rendering cost)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import fake_env
@@ -147,8 +148,8 @@ def test_train_resumes_a_lone_checkpoint_into_a_new_run_dir_with_its_task(tmp_pa
     lone = _fake_checkpoint(tmp_path / "policy", 5000)
     seen = []
 
-    def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
-        seen.append((task, Path(logdir), kw["restore_from"]))
+    def fake_train(run, logdir, **kw):
+        seen.append((run.task, Path(logdir), run.checkpoint))
         raise resolve.ConfigError("stop here")
 
     monkeypatch.setattr(driver, "train", fake_train)
@@ -192,12 +193,12 @@ def test_an_older_run_keeps_the_observation_it_was_trained_with_after_the_defaul
     config["env_overrides"].pop("goal_in_tcp_frame", None)
     config["env_config"]["goal_in_tcp_frame"] = False
     (lone / "config.json").write_text(json.dumps(config))
-    assert evaluate.eval_overrides(config, [])["goal_in_tcp_frame"] is False
-    assert evaluate.eval_overrides(config, [("goal_in_tcp_frame", "true")])["goal_in_tcp_frame"] is True
+    assert resolve.resolve(checkpoint=lone, env_only=True).env.goal_in_tcp_frame is False  # as evaluate
+    assert resolve.resolve(checkpoint=lone, settings=[("goal_in_tcp_frame", "true")], env_only=True).env.goal_in_tcp_frame
     seen = []
 
-    def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
-        seen.append(env_overrides)
+    def fake_train(run, logdir, **kw):
+        seen.append(run.env_overrides)
         raise resolve.ConfigError("stop here")
 
     monkeypatch.setattr(driver, "train", fake_train)
@@ -248,7 +249,7 @@ def test_evaluate_rejects_bad_input_with_one_line_and_exit_2(make_argv, capsys, 
 @pytest.mark.parametrize("argv", [
     ["--tasks", "no_such_task", "--no-train"],
     ["--tasks", "bi_reorient", "--no-train", "--set", "no_such_key=1"],
-    ["--tasks", "bi_reorient", "--no-train", "--set", "sim_dt=fast"],
+    ["--tasks", "bi_reorient", "--no-train", "--set", "sim_dt_s=fast"],
 ], ids=["unknown-task", "unknown-env-key", "bad-value"])
 def test_bench_rejects_bad_input_with_one_line_and_exit_2(argv, capsys, tmp_path):
     out = tmp_path / "bench.json"
@@ -298,16 +299,25 @@ def test_the_real_processes_exit_2_with_one_line_and_no_traceback(argv):
 
 
 def test_a_nested_env_key_reaches_make_as_its_whole_section():
-    from bitouch_mjx.ppo import cli, config, resolve
+    from bitouch_mjx.ppo import resolve
 
-    cfg = config.ppo_config(fake_env.FAKE_TASK)
-    env_default = fake_env.default_config()
-    env_settings = cli.split_settings([("reward_config.scales.distance", "2.5"), ("learning_rate", "1e-3")],
-                                      cfg, env_default)
-    overrides, _ = resolve.build_env_config(fake_env.FAKE_TASK, cfg, cli.coerce_env_settings(env_settings, env_default))
-    assert cfg.learning_rate == 1e-3
-    assert overrides["reward_config"] == {"scales": {"distance": 2.5}}
-    assert fake_env.FakeTouchEnv(**overrides).config.reward_config.scales.distance == 2.5
+    run = resolve.resolve(fake_env.FAKE_TASK, settings=[("reward_config.scales.distance", "2.5"),
+                                                        ("learning_rate", "1e-3")])
+    assert run.ppo.learning_rate == 1e-3
+    assert run.env_overrides["reward_config"] == {"scales": {"distance": 2.5}}
+    assert fake_env.FakeTouchEnv(**run.env_overrides).config.reward_config.scales.distance == 2.5
+
+
+def test_a_renamed_env_key_is_one_line_naming_the_new_one_and_old_runs_read_with_the_new_names(capsys, tmp_path):
+    from bitouch_mjx import envs
+
+    code, err = _run_in_process(train.main, ["--task", "bi_push", "--logdir", str(tmp_path / "run"),
+                                             "--set", "sim_dt=0.01"], capsys)
+    _assert_one_line(err)
+    assert code == 2 and "'sim_dt' is now 'sim_dt_s'" in err and not (tmp_path / "run").exists()
+    old = {"sim_dt": 0.0142857, "ctrl_dt": 0.1, "max_yaw_rate_dps": 180.0, "image_size": 32}
+    assert envs.renamed(old) == {"sim_dt_s": 0.0142857, "ctrl_dt_s": 0.1, "max_yaw_rate_radps": np.pi,
+                                 "image_size": 32}
 
 
 @pytest.mark.parametrize("user_setting, expected", [(None, "{xdg}/bitouch_mjx/jax"), ("{tmp}/mine", "{tmp}/mine"),

@@ -539,7 +539,7 @@ def test_table_friction_randomisation_scales_a_sliding_cubes_deceleration():
         for _ in range(n):
             x = substep(model, x, x.ctrl, 1)
         dv = v0 - float(x.qvel[dof])
-        expected = 0.065 * scale * 9.81 * n * env.config.sim_dt  # 0.064 m/s at s = 1, 0.128 at s = 2
+        expected = 0.065 * scale * 9.81 * n * env.config.sim_dt_s  # 0.064 m/s at s = 1, 0.128 at s = 2
         assert dv == pytest.approx(expected, rel=0.05), scale
 
 

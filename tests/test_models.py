@@ -154,7 +154,7 @@ def test_object_contacts_time_constant_is_20ms_or_the_tasks_step_floor(task, ste
     cubes = tuple(scene.ObjectSpec(f"o{i}", size=(0.02, 0.02, 0.02), pos=(0.1 * i, 0.0, TABLE_Z + 0.02),
                                    mass_kg=0.05) for i in range(2))
     for dt, tau in [(0.005, 0.02), (1 / 70, steps / 70)]:
-        model = scene.build_model(dataclasses.replace(lay.scene, objects=cubes, timestep_s=dt))
+        model = scene.build_model(dataclasses.replace(lay.scene, objects=cubes, sim_dt_s=dt))
         names = [{model.geom(model.pair_geom1[i]).name, model.geom(model.pair_geom2[i]).name}
                  for i in range(model.npair)]
         rigid = [i for i, pair in enumerate(names) if scene.TABLE_GEOMS[lay.scene.table_contact] in pair
@@ -173,7 +173,7 @@ def test_bar_rests_flat_on_the_table_at_long_steps_in_mjx(table_contact, dt):
     layout = layouts.LAYOUTS["bi_push"]()
     (x1, _, _, _), _ = layout.rest_tcp
     bar = scene.ObjectSpec("bar", size=(0.03, 0.20, 0.03), pos=(x1 + 0.08, 0.0, TABLE_Z + 0.03), mass_kg=0.6)
-    cfg = dataclasses.replace(layout.scene, objects=(bar,), timestep_s=dt, arm_drive="cartesian",
+    cfg = dataclasses.replace(layout.scene, objects=(bar,), sim_dt_s=dt, arm_drive="cartesian",
                               table_contact=table_contact)
     model = scene.build_model(cfg)
     ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, cfg.arm_drive)
@@ -400,7 +400,7 @@ def test_cpu_1000_steps_random_commands_no_nan(name, drive):
             max_v = max(max_v, np.linalg.norm(data.qvel[v:v + 3]))
             max_w = max(max_w, np.linalg.norm(data.qvel[v + 3:v + 6]))
             assert TABLE_Z < data.qpos[a + 2] < 0.35 and np.all(np.abs(data.qpos[a:a + 2]) < 0.5)
-    assert data.time == pytest.approx(N_CTRL * N_SUB * cfg.timestep_s)
+    assert data.time == pytest.approx(N_CTRL * N_SUB * cfg.sim_dt_s)
     # TCPs move at 5-10 mm/s: objects at 0.5 m/s or 20 rad/s mean the contact solve pumps energy in.
     assert max_v < 0.5 and max_w < 20.0
     assert min_core_x < -0.0002  # the skins touched the objects at some point
@@ -529,9 +529,9 @@ def press_fixed_box(k, c, depth=0.002, seconds=2.0, arm_drive="servo"):
     half = 0.03
     box = scene.ObjectSpec("wall", size=(0.05, half, 0.05), pos=(rest[0, 0], apex_y + half, rest[0, 2]))
     # Damped skins are bi_push's and bi_gather's, which step at 5 ms; the undamped one steps at 10 ms.
-    dt = layouts.bi_push().scene.timestep_s if c > 0 else layout.scene.timestep_s
+    dt = layouts.bi_push().scene.sim_dt_s if c > 0 else layout.scene.sim_dt_s
     cfg = dataclasses.replace(layout.scene, skin_stiffness_npm=k, skin_damping_nspm=c, fixed_objects=True,
-                              objects=(box,), timestep_s=dt, arm_drive=arm_drive)
+                              objects=(box,), sim_dt_s=dt, arm_drive=arm_drive)
     model = scene.build_model(cfg)
     ctl = controller.TcpController(model, cfg.base_spacing_m, layout.control, arm_drive)
     data = rest_data(model, ctl, rest)
@@ -596,7 +596,7 @@ def test_wrist_servo_step_response_is_critically_damped_at_sqrt_kp_over_inertia(
     """A 0.01 rad set-point step on the wrist (a vertical axis: no gravity load). kp = 3000 N m/rad on the
     armature (the links beyond add ~1e-4 kg m²) gives w = sqrt(kp / I): 122 rad/s at 0.2, 71 at 0.6;
     critically damped, 90 % of the step is reached at w t = 3.89 (1 - (1 + w t) exp(-w t) = 0.9)."""
-    model = scene.build_model(scene.SceneConfig(arm_armature_kgm2=armature, timestep_s=0.001))
+    model = scene.build_model(scene.SceneConfig(arm_armature_kgm2=armature, sim_dt_s=0.001))
     response, t90 = servo_step_response(model, "arm1/j4", 0.01, 400)
     assert t90 == pytest.approx(3.89 / np.sqrt(3000.0 / armature), rel=0.08)
     assert response.max() < 1.01  # no overshoot to speak of: critically damped
@@ -607,7 +607,7 @@ def test_carriage_servo_step_response_is_critically_damped():
     """The cartesian drive's x slide, a 1 mm set-point step (horizontal: no gravity load). kp = 1e4 N/m on
     the moving mass (carriage 1 kg + the TacTip's 0.2 kg + 1 kg armature = 2.2 kg) gives w = 67.4 rad/s;
     critically damped, 90 % of the step at w t = 3.89, i.e. after 58 ms."""
-    model = scene.build_model(scene.SceneConfig(arm_drive="cartesian", timestep_s=0.001))
+    model = scene.build_model(scene.SceneConfig(arm_drive="cartesian", sim_dt_s=0.001))
     response, t90 = servo_step_response(model, "arm1/x", 0.001, 300)
     assert t90 == pytest.approx(3.89 / np.sqrt(1e4 / 2.2), rel=0.08)
     assert response.max() < 1.01

@@ -89,14 +89,14 @@ def test_episode_lengths_are_the_originals_300_steps_where_the_papers_ranges_all
     # bi_reorient: a 200 mm object turned 90° swings each TCP along a quarter circle of radius 100 mm at the
     # 5 mm/s of its sideways axis, then holds 10 steps: more than 300 steps, within the 400 kept.
     c = envs.default_config("bi_reorient")
-    steps = np.pi / 2 * max(c.object_length_m) / 2 / (c.max_speed_mps * c.ctrl_dt) + c.hold_steps
+    steps = np.pi / 2 * max(c.object_length_m) / 2 / (c.max_speed_mps * c.ctrl_dt_s) + c.hold_steps
     assert 300 < steps < c.episode_length == 400
     # bi_lift: the top goal is (11 - 1) x 18 mm up at a constant 5 mm/s.
     c = envs.default_config("bi_lift")
-    steps = (c.n_goals - 1) * c.goal_spacing_m / (c.lift_speed_mps * c.ctrl_dt)
+    steps = (c.n_goals - 1) * c.goal_spacing_m / (c.lift_speed_mps * c.ctrl_dt_s)
     assert 300 < steps < c.episode_length == 400
     for task in envs.TASKS:
-        assert envs.default_config(task).ctrl_dt == 0.1  # 10 Hz, as the original
+        assert envs.default_config(task).ctrl_dt_s == 0.1  # 10 Hz, as the original
 
 
 # --- start states and the paper's ranges ------------------------------------------------------------
@@ -196,8 +196,7 @@ def test_the_default_reward_is_the_papers_terms_plus_progress_shaping(task):
 def test_the_paper_preset_trains_on_the_papers_reward_terms_alone(task):
     from bitouch_mjx.ppo import resolve
 
-    _, env_config = resolve.build_env_config(task, config.ppo_config(task, "paper"), {})
-    scales = env_config["reward_config"]["scales"]
+    scales = resolve.resolve(task, "paper").env.reward_config.scales.to_dict()
     assert {k: v for k, v in scales.items() if v != 0.0} == PAPER_SCALES[task]
 
 
@@ -239,7 +238,7 @@ def test_a_shipped_policy_is_evaluated_on_the_task_it_was_trained_on(task):
     overrides = checkpoint.run_env_overrides(run)
     for key, value in FORMER[task].items():
         assert overrides[key] == value, key
-    for key, value in run["env_overrides"].items():  # its own overrides as they were
+    for key, value in envs.renamed(run["env_overrides"]).items():  # its own overrides, under today's names
         assert overrides[key] == value
     # A run saved with today's defaults gets nothing added.
     def added(run_config):

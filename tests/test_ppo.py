@@ -146,23 +146,22 @@ def test_bad_sizes_and_divisibility_are_config_errors():
     cfg.num_envs = 48  # 64 x 4 = 256 trajectories per update is not a multiple of 48
     with pytest.raises(resolve.ConfigError, match="multiple of num-envs"):
         resolve.check_config(cfg)
-    with pytest.raises(resolve.ConfigError, match="unknown env config key"):
-        resolve.build_env_config(fake_env.FAKE_TASK, config.ppo_config(fake_env.FAKE_TASK), {"no_such_key": 1})
+    with pytest.raises(resolve.ConfigError, match="unknown config key 'no_such_key'"):
+        resolve.resolve(fake_env.FAKE_TASK, settings=[("no_such_key", 1)])
 
 
 def test_a_saved_section_sets_only_its_keys_so_a_newer_scale_keeps_its_default():
     # A run saved before a scale existed overrides reward_config.scales without it: resuming it (and setting
     # that scale) must keep the section's other keys and give the unnamed ones their defaults.
     saved = {"reward_config": {"scales": {"progress": 50.0, "gather": 2.0}}}
-    cfg = config.ppo_config("bi_gather")
-    _, full = resolve.build_env_config("bi_gather", cfg, saved)
-    scales = full["reward_config"]["scales"]
+    scales = resolve.resolve("bi_gather", env=saved).env.reward_config.scales
     assert scales["progress"] == 50.0 and scales["gather"] == 2.0
     assert scales["subgoal"] == 1.0 and scales["success"] == 0.0  # not named in the saved section: defaults
-    overrides, full = resolve.build_env_config("bi_gather", cfg, {**saved, "reward_config.scales.success": "3"})
-    assert overrides["reward_config"]["scales"]["success"] == 3.0 and full["reward_config"]["scales"]["progress"] == 50.0
-    with pytest.raises(resolve.ConfigError, match="reward_config.scales has no config key 'nope'"):
-        resolve.build_env_config("bi_gather", cfg, {"reward_config": {"scales": {"nope": 1.0}}})
+    run = resolve.resolve("bi_gather", env=saved, settings=[("reward_config.scales.success", "3")])
+    assert run.env_overrides["reward_config"]["scales"]["success"] == 3.0
+    assert run.env.reward_config.scales.progress == 50.0
+    with pytest.raises(resolve.ConfigError, match="unknown env config key 'reward_config.scales.nope'"):
+        resolve.resolve("bi_gather", env={"reward_config": {"scales": {"nope": 1.0}}})
 
 
 def test_warp_contact_buffer_is_rescaled_to_the_evaluation_worlds():
@@ -204,7 +203,7 @@ def test_every_tasks_full_preset_is_a_valid_brax_config():
         assert cfg.stagger_episodes, task  # every GPU result in docs/results.md is staggered
     gather = config.ppo_config("bi_gather", preset="full")
     assert gather.num_envs == 2048 and "gum_line" not in gather.env  # the curriculum is an env option
-    overrides, env_cfg = resolve.build_env_config("bi_gather", gather, {})
+    env_cfg = resolve.resolve("bi_gather", "full", env_only=True).env
     assert env_cfg["gum_line"] == "objects" and env_cfg["image_size"] == 64  # the preset's section reaches the env
     assert not config.ppo_config("bi_push", preset="cpu").stagger_episodes
 
@@ -378,11 +377,11 @@ def test_staggered_first_episodes_end_at_random_steps_then_run_full_length():
 def test_evaluate_applies_env_settings_on_top_of_the_runs(trained_run, capsys, monkeypatch):
     from bitouch_mjx import evaluate
 
-    asked, resolve = [], evaluate.eval_overrides  # --nominal reaches it (test_train_tasks: what it then does)
-    monkeypatch.setattr(evaluate, "eval_overrides", lambda *a, **kw: asked.append(kw) or resolve(*a, **kw))
+    asked, once = [], resolve.resolve  # --nominal reaches it (test_train_tasks: what it then does)
+    monkeypatch.setattr(resolve, "resolve", lambda *a, **kw: asked.append(kw["nominal"]) or once(*a, **kw))
     rc = evaluate.main(["--checkpoint", str(trained_run), "--episodes", "2", "--set", "episode_length=5",
                         "--set", "reward_config.scales.distance=0", "--nominal"])
-    assert rc == 0 and asked == [{"nominal": True}]
+    assert rc == 0 and asked == [True]  # resolved once
     out = capsys.readouterr().out
     data = json.loads(out[out.index("{"):])
     assert data["episode_length"]["values"] == [5, 5]  # --set episode_length reached the env

@@ -101,7 +101,7 @@ class ControlLoop:
         """policy: NumpyPolicy-like (obs dict → action); tracker_factory(tcp_task) → the episode's
         GoalTracker; translate: real-to-sim images (B, H, W) → (B, H', W') or None (sim images);
         objects(tcp_task, tracker) → (n_obj, 4) object poses, default tracker.estimate; period_s: the
-        control period, the env's ctrl_dt on the robot (0: no waiting, as against the simulator);
+        control period, the env's ctrl_dt_s on the robot (0: no waiting, as against the simulator);
         max_tracking_error: (mm, degrees) a measured TCP may be from its target before the run stops."""
         if not (math.isfinite(period_s) and period_s >= 0):
             raise ValueError(f"the control period must be a finite number of seconds ≥ 0, got {period_s}")

@@ -12,6 +12,8 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import ml_collections
+import numpy as np
+from ml_collections.config_flags import config_path
 
 from bitouch_mjx.envs import base, bi_gather, bi_lift, bi_push, bi_reorient
 
@@ -56,14 +58,43 @@ def former_defaults(name: str) -> dict:
     return {"tactip": "legacy", **_TASK_MODULES[name].FORMER_DEFAULTS}
 
 
-def update_config(cfg: ml_collections.ConfigDict, overrides: Mapping, where: str):
+# Env config keys renamed to say their unit: old name -> (new name, the old value in the new unit). A saved
+# run's config is read through it (ppo/checkpoint.read_config); --set with an old name is told the new one.
+RENAMED_KEYS = {"sim_dt": ("sim_dt_s", float), "ctrl_dt": ("ctrl_dt_s", float),
+                "max_yaw_rate_dps": ("max_yaw_rate_radps", lambda dps: float(np.deg2rad(dps)))}
+
+
+def renamed(config: Mapping) -> dict:
+    """A saved env config (or its overrides) with today's key names and units."""
+    out = {}
+    for key, value in config.items():
+        new, convert = RENAMED_KEYS.get(key, (key, None))
+        out[new] = convert(value) if convert is not None else value
+    return out
+
+
+def flatten(overrides: Mapping, cfg: ml_collections.ConfigDict) -> dict[str, Any]:
+    """{dotted key: value}: a mapping given for a section of `cfg` names the keys it sets, the rest keep theirs."""
+    out = {}
     for key, value in overrides.items():
-        if key not in cfg:
-            raise KeyError(f"{where} has no config key {key!r}")
-        if isinstance(cfg[key], ml_collections.ConfigDict) and isinstance(value, Mapping):
-            update_config(cfg[key], value, f"{where}.{key}")  # a section takes the keys given, keeps the rest
+        section = cfg.get(key) if isinstance(cfg, ml_collections.ConfigDict) else None
+        if isinstance(value, Mapping) and isinstance(section, ml_collections.ConfigDict):
+            out.update({f"{key}.{k}": v for k, v in flatten(value, section).items()})
         else:
-            cfg[key] = value
+            out[key] = value
+    return out
+
+
+def update_config(cfg: ml_collections.ConfigDict, overrides: Mapping, where: str) -> None:
+    """`overrides` set on `cfg` by ml_collections (dotted keys, or a dict for a section: see flatten), with its
+    type checks (TypeError); KeyError for a key `cfg` lacks."""
+    flat = flatten(overrides, cfg)
+    for key in flat:
+        try:
+            config_path.get_value(key, cfg)
+        except (KeyError, AttributeError):
+            raise KeyError(f"{where} has no config key {key!r}") from None
+    cfg.update_from_flattened_dict(flat)
 
 
 def make(name: str, config: ml_collections.ConfigDict | None = None, *, worlds: int | None = None, **overrides):
@@ -73,9 +104,9 @@ def make(name: str, config: ml_collections.ConfigDict | None = None, *, worlds: 
     contact buffer when impl=warp leaves warp_naconmax 0 (see warp_sized)."""
     make_fn, default_fn = _entry(name)
     cfg = default_fn() if config is None else config.copy_and_resolve_references()
-    if worlds is not None:
-        overrides = warp_sized(overrides, worlds)
     update_config(cfg, overrides, name)
+    if worlds is not None and cfg.get("impl") == "warp":
+        cfg.warp_naconmax = warp_sized(cfg, worlds)["warp_naconmax"]
     return make_fn(cfg)
 
 

@@ -31,13 +31,19 @@ from bitouch_mjx.observation import PRIVILEGED_KEY, PROPRIO_KEY, TACTILE_KEY
 WARP_CONTACTS_PER_WORLD = 16
 
 
+# Scene and control settings a task's config carries under their models/ names and units (each one's meaning
+# and default: models/scene.py SceneConfig, models/controller.py ControlConfig, the task's layout's values).
+SCENE_KEYS = ("base_spacing_m", "table_height_m", "skin_stiffness_npm", "skin_damping_nspm", "arm_armature_kgm2",
+              "arm_drive", "table_contact", "object_contact_steps", "tip_friction", "table_friction", "sim_dt_s",
+              "solver_iterations", "solver_ls_iterations", "impratio")
+CONTROL_KEYS = ("ctrl_dt_s", "max_speed_mps", "max_yaw_rate_radps")  # action 1 = these speeds
+
+
 def common_config(task: str) -> ml_collections.ConfigDict:
     """Keys every task has; the task's default_config() adds its own and its reward scales."""
     lay = layouts.LAYOUTS[task]()
     return ml_collections.ConfigDict(dict(
         task=task,
-        ctrl_dt=0.1,  # s, policy at 10 Hz
-        sim_dt=lay.scene.timestep_s,  # s (see models/scene.py for why 5 ms)
         episode_length=300,  # control steps
         # Tactile images: mode depth | markers | indentation, square size in pixels (paper: 128²).
         tactile_enabled=True,
@@ -48,23 +54,8 @@ def common_config(task: str) -> ml_collections.ConfigDict:
         # goal, object sizes, randomised scales). Off: the observation has no 'privileged' key, and the critic
         # sees what the policy sees, as the paper's (Stable-Baselines3) PPO.
         privileged_critic=True,
-        # Scene and sensor.
-        base_spacing_m=lay.scene.base_spacing_m,
-        table_height_m=lay.scene.table_height_m,
-        skin_stiffness_npm=lay.scene.skin_stiffness_npm,
-        skin_damping_nspm=lay.scene.skin_damping_nspm,
-        arm_armature_kgm2=lay.scene.arm_armature_kgm2,
-        arm_drive=lay.scene.arm_drive,  # servo | cartesian (models/scene.py)
-        table_contact=lay.scene.table_contact,  # plane | box: what objects touch on the table (models/scene.py)
-        object_contact_steps=lay.scene.object_contact_steps,  # object-table time constant floor (models/scene.py)
-        tip_friction=lay.scene.tip_friction,
-        table_friction=lay.scene.table_friction,
-        solver_iterations=lay.scene.iterations,
-        solver_ls_iterations=lay.scene.ls_iterations,  # both caps: models/scene.py
-        impratio=lay.scene.impratio,  # friction-to-normal impedance (models/scene.py: why not always 1)
-        # Control: action 1 = these speeds.
-        max_speed_mps=lay.control.max_speed_mps,
-        max_yaw_rate_dps=float(np.rad2deg(lay.control.max_yaw_rate_radps)),
+        **{key: getattr(lay.scene, key) for key in SCENE_KEYS},
+        **{key: getattr(lay.control, key) for key in CONTROL_KEYS},
         # A world whose speeds exceed this (m/s or rad/s) or turn non-finite is reset and counted.
         max_qvel=50.0,
         # Physics implementation: "jax" (MJX) or "warp" (MuJoCo Warp through MJX; needs warp-lang). Warp
@@ -154,7 +145,7 @@ class TaskEnv(Env):
     the env and the learner checks them again (BiTouchEnv's step ends in `zero_nonfinite`).
     """
 
-    config: ml_collections.ConfigDict  # the resolved task config: episode_length, ctrl_dt, reward_config, ...
+    config: ml_collections.ConfigDict  # the resolved task config: episode_length, ctrl_dt_s, reward_config, ...
     eval_metrics: tuple[str, ...] = ()  # the task's paper table row; () = every metric the env logs
     headline_metric: str = ""  # the progress bar's metric; "" = the first of the table row
     eval_episodes: int = 0  # the paper's number of tests; 0 = evaluate's default
@@ -176,18 +167,11 @@ class BiTouchEnv(TaskEnv):
         lay = layouts.LAYOUTS[self.task]()
         dz = config.table_height_m - lay.scene.table_height_m
         self._origin = np.array([*lay.task_origin, config.table_height_m])
-        scene_cfg = dataclasses.replace(
-            lay.scene, base_spacing_m=config.base_spacing_m, table_height_m=config.table_height_m,
-            skin_stiffness_npm=config.skin_stiffness_npm, skin_damping_nspm=config.skin_damping_nspm,
-            arm_armature_kgm2=config.arm_armature_kgm2, arm_drive=config.arm_drive, table_contact=config.table_contact,
-            object_contact_steps=config.object_contact_steps,
-            tip_friction=config.tip_friction, table_friction=config.table_friction, timestep_s=config.sim_dt,
-            iterations=config.solver_iterations, ls_iterations=config.solver_ls_iterations,
-            impratio=config.impratio, objects=tuple(self.scene_objects()))
+        scene_cfg = dataclasses.replace(lay.scene, **{k: config[k] for k in SCENE_KEYS},
+                                        objects=tuple(self.scene_objects()))
         shift = np.array([0.0, 0.0, dz, 0.0])
         control_cfg = dataclasses.replace(
-            lay.control, ctrl_dt_s=config.ctrl_dt, max_speed_mps=config.max_speed_mps,
-            max_yaw_rate_radps=float(np.deg2rad(config.max_yaw_rate_dps)), **self.control_options(),
+            lay.control, **{k: config[k] for k in CONTROL_KEYS}, **self.control_options(),
             workspace_low=tuple(map(tuple, np.asarray(lay.control.workspace_low) + shift)),
             workspace_high=tuple(map(tuple, np.asarray(lay.control.workspace_high) + shift)))
         self.scene_config = scene_cfg
@@ -208,7 +192,7 @@ class BiTouchEnv(TaskEnv):
         self.controller = TcpController(self.mj_model, config.base_spacing_m, control_cfg, config.arm_drive)
         self.rest_tcp = np.asarray(lay.rest_tcp, np.float32) + shift.astype(np.float32)
         self.rest_tcp_task = self.rest_tcp - np.array([*self._origin, 0.0], np.float32)
-        self.n_substeps = int(round(config.ctrl_dt / config.sim_dt))
+        self.n_substeps = int(round(config.ctrl_dt_s / config.sim_dt_s))
         m = self.mj_model
         self._obj_geoms = np.array([m.geom(f"{o.name}_geom").id for o in scene_cfg.objects], int)
         self._obj_bodies = np.array([m.body(o.name).id for o in scene_cfg.objects], int)

@@ -37,7 +37,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.eval_perturbation_count = (1, 6)
     c.eval_tests_per_count = 5
     c.perturbation_force_n = (1.0, 5.0)  # paper: U(1, 5) N on an object's centre
-    c.perturbation_duration_s = c.sim_dt  # one physics step, as PyBullet applies an external force
+    c.perturbation_duration_s = c.sim_dt_s  # one physics step, as PyBullet applies an external force
     c.reward_config = ml_collections.ConfigDict(dict(scales=dict(
         gather=1.0,  # w1: distance between the two cubes, per m
         tip_alignment=1.0,  # w2: each sensor normal to its cube's face, Σ S(θei, θoi)
@@ -244,7 +244,7 @@ class BiGather(BiTouchEnv):
 
     @property
     def perturb_substeps(self) -> int:
-        return max(1, int(round(self.config.perturbation_duration_s / self.config.sim_dt)))
+        return max(1, int(round(self.config.perturbation_duration_s / self.config.sim_dt_s)))
 
     def task_step(self, data, info, tcp):
         c = self.config

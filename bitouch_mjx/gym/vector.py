@@ -75,7 +75,7 @@ class BiTouchVectorEnv(gymnasium.vector.VectorEnv):
         self.num_envs = self._batch.num_envs
         self.render_mode = render_mode
         self.tactile_dtype = tactile_dtype
-        self.metadata = dict(self.metadata, render_fps=1.0 / float(env.config.ctrl_dt))
+        self.metadata = dict(self.metadata, render_fps=1.0 / float(env.config.ctrl_dt_s))
         self.single_observation_space = observation_space(env, tactile_dtype, privileged)
         self.single_action_space = spaces.Box(-1.0, 1.0, (env.action_size,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

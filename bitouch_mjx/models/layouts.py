@@ -63,7 +63,7 @@ def bi_reorient() -> Layout:
         # The paper's "more elastic" skin. Undamped, it stays stable (and 2 mm = 1 N) at 10 ms steps,
         # which halves the physics cost; the damped skins of push and gather chatter there and keep 5 ms
         # (scene.py).
-        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01),
+        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, sim_dt_s=0.01),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x", "y", "rz"),
                       workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))
@@ -99,8 +99,8 @@ def bi_lift() -> Layout:
         # MJX's Newton solve of the squeeze needs more than 10 iterations now and then: capped at 10, random
         # commands threw the object faster than 0.5 m/s in 19 of 256 worlds within 60 steps; at 20 in none,
         # for 2 % of the CPU env rate (docs/results.md).
-        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, timestep_s=0.01, impratio=10.0,
-                    iterations=20),
+        SceneConfig(skin_stiffness_npm=500.0, skin_damping_nspm=0.0, sim_dt_s=0.01, impratio=10.0,
+                    solver_iterations=20),
         ControlConfig(max_speed_mps=0.005, max_yaw_rate_radps=10 * DEG, action_axes=("x",),
                       constant_velocity_mps=(0.0, 0.0, 0.005), workspace_low=lo, workspace_high=hi),
         (rest1, _mirror(rest1)))

@@ -53,13 +53,13 @@ class SceneConfig:
     tip_friction: float = 0.65  # tip-object
     table_friction: float = 0.065  # object-table
     object_friction: float = 0.3  # object-object
-    timestep_s: float = 0.005
+    sim_dt_s: float = 0.005
     # Newton iterations (a cap: MJX stops early once converged, but a batch of worlds runs until its
     # slowest has). 4 left the solver unconverged when a light object is squeezed between the skins and
     # objects were launched at metres per second; 10 keep bi_push, bi_reorient and bi_gather stable under
     # random commands, bi_lift's stiffer friction (impratio 10) takes 20 (layouts.py).
-    iterations: int = 10
-    ls_iterations: int = 6  # line-search iterations per Newton iteration, also a cap
+    solver_iterations: int = 10
+    solver_ls_iterations: int = 6  # line-search iterations per Newton iteration, also a cap
     # Friction-to-normal impedance ratio. MuJoCo's soft friction creeps under a steady load: at 1, a 50 g
     # box held by two skins 4 mm deep (2.6 N of grip for 0.49 N of weight) slides down 1.4 mm/s.
     impratio: float = 1.0
@@ -111,10 +111,10 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     spec.modelname = "bitouch"
     spec.compiler.degree = False
     opt = spec.option
-    opt.timestep = cfg.timestep_s
+    opt.timestep = cfg.sim_dt_s
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    opt.iterations = cfg.iterations
-    opt.ls_iterations = cfg.ls_iterations
+    opt.iterations = cfg.solver_iterations
+    opt.ls_iterations = cfg.solver_ls_iterations
     opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     opt.impratio = cfg.impratio
     spec.add_material(name="table", rgba=[0.35, 0.55, 0.85, 1])
@@ -190,12 +190,12 @@ def _add_pairs(spec: mujoco.MjSpec, cfg: SceneConfig):
     objects = [f"{o.name}_geom" for o in cfg.objects]
     # A short contact time constant and hard impedance keep skin-contact penetration well below the spring
     # deflection, so the skin's N/m stiffness is what the object feels.
-    skin = dict(solref=[2 * cfg.timestep_s, 1.0], solimp=[0.99, 0.999, 0.001, 0.5, 2.0])
+    skin = dict(solref=[2 * cfg.sim_dt_s, 1.0], solimp=[0.99, 0.999, 0.001, 0.5, 2.0])
     for c in cores:
         for o in objects:
             pair(c, o, cfg.tip_friction, **skin)
     pair(cores[0], cores[1], cfg.tip_friction, **skin)
-    rigid = dict(solref=[max(0.02, cfg.object_contact_steps * cfg.timestep_s), 1.0])
+    rigid = dict(solref=[max(0.02, cfg.object_contact_steps * cfg.sim_dt_s), 1.0])
     if not cfg.fixed_objects:
         for o in objects:
             pair(o, TABLE_GEOMS[cfg.table_contact], cfg.table_friction, **rigid)

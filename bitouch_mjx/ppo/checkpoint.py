@@ -117,24 +117,34 @@ def read_config(ckpt_dir: str | Path, also: tuple[str, ...] = ()) -> dict[str, A
     missing = [k for k in keys if k not in config] if isinstance(config, dict) else list(keys)
     if missing:
         raise CheckpointError(f"{path} is not a run config (no {', '.join(missing)})")
-    return config
+    return with_current_names(config)
 
 
-def run_env_overrides(run_config: dict[str, Any]) -> dict[str, Any]:
+def with_current_names(run_config: dict[str, Any]) -> dict[str, Any]:
+    """A run config whose env keys have today's names and units (envs.RENAMED_KEYS)."""
+    from bitouch_mjx import envs
+
+    return {**run_config, **{k: envs.renamed(run_config[k]) for k in ("env_overrides", "env_config") if k in run_config}}
+
+
+def run_env_overrides(run_config: dict[str, Any], default=None) -> dict[str, Any]:
     """The env overrides a run trained with, plus its saved value of each OBSERVATION_KEYS key, and of each
     key whose default has changed since (envs.former_defaults; dotted keys into sections) where that value
-    is not today's default: the former default where the saved config lacks the key."""
+    is not today's default (`default`: the task's default config, if built already): the former default where
+    the saved config lacks the key."""
+    from bitouch_mjx import envs
+
+    run_config = with_current_names(run_config)
     overrides = copy.deepcopy(dict(run_config.get("env_overrides", {})))
     saved = run_config.get("env_config", {})
     for key in OBSERVATION_KEYS:
         if key in saved and key not in overrides:
             overrides[key] = saved[key]
     try:
-        from bitouch_mjx import envs
-
-        former, default = envs.former_defaults(run_config["task"]), envs.default_config(run_config["task"])
+        former, default = envs.former_defaults(run_config["task"]), default or envs.default_config(run_config["task"])
     except (KeyError, ValueError):  # a task that is not one of the project's (e.g. registered by a test)
         return overrides
+    default = default.to_dict()
     for key, old in former.items():
         *parents, leaf = key.split(".")
         value = _at(saved, parents)
@@ -142,7 +152,7 @@ def run_env_overrides(run_config: dict[str, Any]) -> dict[str, Any]:
         node = _at(overrides, parents)
         if isinstance(node, dict) and leaf in node:
             continue  # the run's own override
-        if _same(value, _at(default.to_dict(), [*parents, leaf])):
+        if _same(value, _at(default, [*parents, leaf])):
             continue
         node = overrides
         for part in parents:
@@ -286,11 +296,11 @@ def _restore(checkpointer, params_dir: Path):
             return checkpointer.restore(params_dir)
 
 
-def load(path: str | Path, also: tuple[str, ...] = ()) -> Checkpoint:
+def load(path: str | Path, also: tuple[str, ...] = (), config: dict[str, Any] | None = None) -> Checkpoint:
     """Load a checkpoint (or a run's latest) by rebuilding its networks from the saved config (which must
-    also hold the keys in `also`)."""
+    also hold the keys in `also`; `config`: that config, read already)."""
     ckpt_dir = resolve(path)
-    config = read_config(ckpt_dir, also)
+    config = config if config is not None else read_config(ckpt_dir, also)
     nets = build_networks(config)
     template = params_template(config, nets)
     params_dir = (ckpt_dir / PARAMS_NAME).absolute()

@@ -1,6 +1,6 @@
-"""What the command-line tools share: one-line errors with exit code 2, `--set key=value` handling (`--set help`
-lists the keys; a misspelt key gets the nearest ones), output paths checked before any work, and a persistent
-compilation cache."""
+"""What the command-line tools share: one-line errors with exit code 2, `--set key=value` pairs (resolved by
+ppo/resolve.py; `--set help` lists the keys; a misspelt key gets the nearest ones), output paths checked before
+any work, and a persistent compilation cache."""
 from __future__ import annotations
 
 import argparse
@@ -10,7 +10,7 @@ import io
 import os
 import sys
 from pathlib import Path
-from typing import Any, Iterable
+
 
 import ml_collections
 
@@ -104,79 +104,6 @@ def quiet_stdout():
         yield
 
 
-def split_settings(settings: Iterable[tuple[str, str]], ppo_cfg: ml_collections.ConfigDict,
-                   env_default: ml_collections.ConfigDict) -> dict[str, str]:
-    """Apply `--set` pairs: PPO keys (or 'ppo.KEY') in place on ppo_cfg; env keys (or 'env.KEY') are
-    returned as {key: raw string} for the env. Raises UsageError for unknown keys and bad values."""
-    from bitouch_mjx.ppo import config as ppo_config_lib
-
-    env_settings: dict[str, str] = {}
-    for key, raw in settings:
-        if key == HELP_KEY:
-            raise SettingsHelp(settings_help(ppo_cfg, env_default))
-        target = None
-        if key.startswith("ppo."):
-            key, target = key[4:], "ppo"
-        elif key.startswith("env."):
-            key, target = key[4:], "env"
-        elif ppo_config_lib.has_path(ppo_cfg, key) and key != "env" and not key.startswith("env."):
-            target = "ppo"
-        elif ppo_config_lib.has_path(env_default, key):
-            target = "env"
-        if target == "ppo":
-            try:
-                ppo_config_lib.set_by_path(ppo_cfg, key, raw)
-            except KeyError:
-                raise UsageError(f"unknown PPO config key {key!r}{nearest_keys(key, ppo_cfg)}") from None
-            except (ValueError, TypeError) as e:
-                raise UsageError(f"bad value for {key}: {e}") from None
-        elif target == "env":
-            if not ppo_config_lib.has_path(env_default, key):
-                raise UsageError(f"unknown env config key {key!r}{nearest_keys(key, env_default)}")
-            env_settings[key] = raw
-        else:
-            raise UsageError(f"unknown config key {key!r} (not a PPO or env config key)"
-                             f"{nearest_keys(key, ppo_cfg, env_default)}; --set help lists them")
-    return env_settings
-
-
-def env_overrides(task: str, settings: Iterable[tuple[str, str]], base: dict[str, Any] | None = None) -> dict[str, Any]:
-    """`--set` pairs for the env (KEY or env.KEY, dotted for nested sections) on top of `base`, typed by the
-    task's defaults and resolved as train resolves them: the overrides to pass to make(). Raises UsageError
-    or resolve.ConfigError for an unknown key or a bad value."""
-    from bitouch_mjx import envs
-    from bitouch_mjx.ppo import config as ppo_config_lib, resolve
-
-    env_default = envs.default_config(task)
-    overrides = dict(base or {})
-    for key, raw in settings:
-        if key == HELP_KEY:
-            raise SettingsHelp(settings_help(None, env_default))
-        key = key[4:] if key.startswith("env.") else key
-        if not ppo_config_lib.has_path(env_default, key):
-            raise UsageError(f"unknown env config key {key!r}{nearest_keys(key, env_default)}; --set help lists them")
-        overrides.update(coerce_env_settings({key: raw}, env_default))
-    overrides, _ = resolve.build_env_config(task, ml_collections.ConfigDict(dict(env={})), overrides)
-    return overrides
-
-
-def coerce_env_settings(env_settings: dict[str, Any], env_default: ml_collections.ConfigDict) -> dict[str, Any]:
-    """Raw strings → typed values, by the type of the env default's field."""
-    from bitouch_mjx.ppo import config as ppo_config_lib
-
-    out = {}
-    for key, raw in env_settings.items():
-        current = ppo_config_lib.get_path(env_default, key)
-        if not isinstance(raw, str):
-            out[key] = raw
-            continue
-        try:
-            out[key] = ppo_config_lib.parse_value(raw, current)
-        except ValueError as e:
-            raise UsageError(f"bad value for env key {key}: {e}") from None
-    return out
-
-
 def config_keys(cfg) -> list[str]:
     """Every settable (leaf) key of a ConfigDict or dict, dotted for nested sections."""
     out: list[str] = []
@@ -205,20 +132,21 @@ def nearest_keys(key: str, *configs) -> str:
     return f"; did you mean {' or '.join(found[:3])}?" if found else ""
 
 
-def settings_help(ppo_cfg, env_default) -> str:
+def settings_help(ppo_cfg, env_cfg) -> str:
     """The keys `--set` accepts, with their current values, PPO's first (if given) then the env's."""
-    from bitouch_mjx.ppo import config as ppo_config_lib
-
     lines = []
-    for title, cfg in (("PPO config keys (or ppo.KEY)", ppo_cfg), ("env config keys (or env.KEY)", env_default)):
+    for title, cfg in (("PPO config keys (or ppo.KEY)", ppo_cfg), ("env config keys (or env.KEY)", env_cfg)):
         if cfg is None:
             continue
         lines.append(f"{title}:")
+        flat = cfg.to_dict()
         for key in config_keys(cfg):
-            if title.startswith("PPO") and (key == "env" or key.startswith("env.")):
+            if cfg is ppo_cfg and key.split(".")[0] == "env":
                 continue  # the preset's env section: set those keys by their env names
-            lines.append(f"  {key} = {ppo_config_lib.get_path(cfg, key)!r}" if ppo_config_lib.has_path(cfg, key)
-                         else f"  {key}")
+            value = flat
+            for part in key.split("."):
+                value = value[part]
+            lines.append(f"  {key} = {value!r}")
     return "\n".join(lines)
 
 

@@ -1,7 +1,6 @@
 """PPO configurations per task and preset, as data.
 
-    cfg = ppo_config("bi_reorient", preset="full")
-    set_by_path(cfg, "network.tactile_feature_size", "128")   # any field, from a string
+    cfg = ppo_config("bi_reorient", preset="full")   # resolve.resolve applies flags and --set to it
 
 Presets
 - 'cpu' (default): small but real; finishes in under 10 minutes on a 2-core CPU (32 envs, 32² images).
@@ -137,104 +136,36 @@ def ppo_config(task: str, preset: str = "cpu") -> ml_collections.ConfigDict:
     if preset not in PRESETS:
         raise KeyError(preset)
     cfg = ml_collections.ConfigDict(copy.deepcopy(_base(preset)))
-    for key, value in _TASK_OVERRIDES.get(preset, {}).get(task, {}).items():
-        _set(cfg, key, value)
+    cfg.update_from_flattened_dict(_TASK_OVERRIDES.get(preset, {}).get(task, {}))
     return cfg
 
 
-def has_path(cfg: ml_collections.ConfigDict, path: str) -> bool:
-    node = cfg
-    for part in path.split("."):
-        if not isinstance(node, ml_collections.ConfigDict) or part not in node:
-            return False
-        node = node[part]
-    return True
-
-
-def get_path(cfg: ml_collections.ConfigDict, path: str) -> Any:
-    node = cfg
-    for part in path.split("."):
-        node = node[part]
-    return node
-
-
-def _set(cfg: ml_collections.ConfigDict, path: str, value: Any) -> None:
-    *parents, leaf = path.split(".")
-    node = cfg
-    for part in parents:
-        node = node[part]
-    node[leaf] = value
-
-
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
+_BOOLEANS = {"1": True, "true": True, "yes": True, "on": True, "0": False, "false": False, "no": False, "off": False}
 
 
 def parse_value(raw: str, current: Any) -> Any:
-    """`raw` (a command-line string) converted to the type of the field's current value."""
-    raw = raw.strip()
-    if isinstance(current, bool):
-        low = raw.lower()
-        if low in _TRUE:
-            return True
-        if low in _FALSE:
-            return False
-        raise ValueError(f"expected a boolean, got {raw!r}")
-    if isinstance(current, int):
-        try:
-            return int(raw)
-        except ValueError:
-            pass
-        try:
-            value = float(raw)  # allow 1e6
-        except ValueError:
-            value = None
-        if value is None or not math.isfinite(value) or value != int(value):
-            raise ValueError(f"expected an integer, got {raw!r}")
-        return int(value)
-    if isinstance(current, float):
-        try:
-            return float(raw)
-        except ValueError:
-            raise ValueError(f"expected a number, got {raw!r}") from None
-    if isinstance(current, str):
-        return raw
-    if isinstance(current, (tuple, list)):
-        try:
-            items = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            items = [s for s in raw.strip("()[]").split(",") if s.strip()]
-        if not isinstance(items, (tuple, list)):
-            items = [items]
-        proto = current[0] if len(current) else None
-        items = [parse_value(str(x), proto) if proto is not None else x for x in items]
-        return type(current)(items)
-    if current is None:
-        if raw.lower() in ("none", "null"):
-            return None
-        try:
-            return ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            return raw
-    raise ValueError(f"cannot set a field of type {type(current).__name__} from the command line")
-
-
-def set_by_path(cfg: ml_collections.ConfigDict, path: str, raw: str) -> Any:
-    """Set cfg[path] (dotted) from a string; KeyError if the field does not exist, ValueError if bad."""
-    if not has_path(cfg, path):
-        raise KeyError(path)
-    current = get_path(cfg, path)
+    """`raw` (a command-line string) as a value of the type of the field's `current` one; ml_collections checks
+    the type when it is set. '1e6' is an integer; '0.8,1.2' (or '(0.8, 1.2)') a tuple typed as the current's."""
+    text = raw.strip()
     if isinstance(current, ml_collections.ConfigDict):
-        raise ValueError(f"{path} is a section, not a value")
-    value = parse_value(raw, current)
-    if isinstance(current, (int, float)) and not isinstance(current, bool) and value is not None:
-        value = type(current)(value)
-    if current is None:
-        # ConfigDict fixes a field's type at first assignment; a None field accepts anything once.
-        *parents, leaf = path.split(".")
-        node = get_path(cfg, ".".join(parents)) if parents else cfg
-        with node.ignore_type():
-            node[leaf] = value
-        return value
-    _set(cfg, path, value)
+        raise ValueError("a section, not a value: set its keys (dotted)")
+    if isinstance(current, bool):
+        if text.lower() not in _BOOLEANS:
+            raise ValueError(f"expected a boolean, got {raw!r}")
+        return _BOOLEANS[text.lower()]
+    if isinstance(current, str):
+        return text
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        value = text
+    if isinstance(current, (tuple, list)):
+        items = value if isinstance(value, (tuple, list)) else [s for s in text.strip("()[]").split(",") if s.strip()]
+        return type(current)(parse_value(str(x), current[0]) if len(current) else x for x in items)
+    if isinstance(current, int) and isinstance(value, float) and math.isfinite(value) and value == int(value):
+        return int(value)  # 1e6
+    if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if current is None and text.lower() in ("none", "null"):
+        return None
     return value

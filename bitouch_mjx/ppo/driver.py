@@ -1,6 +1,7 @@
 """Training driver: brax's PPO (the whole loop jitted) around a Bi-Touch task, with logging and checkpoints.
 
-    result = train("bi_reorient", ppo_config=config.ppo_config("bi_reorient"), logdir="runs/x")
+    result = train(resolve.resolve("bi_reorient", "cpu", [("seed", 1)]), logdir="runs/x")
+    result = train("bi_reorient", ppo_config=config.ppo_config("bi_reorient"), logdir="runs/x")   # the same, resolved here
 
 What it adds to `brax.training.agents.ppo.train`:
 - the environment from the registry (`envs.make`) or passed in, and a per-episode metrics wrapper that logs
@@ -33,7 +34,7 @@ from brax.training.agents.ppo import train as brax_ppo
 from bitouch_mjx.ppo import checkpoint, distributed, evaluation, networks
 from bitouch_mjx.ppo.agent_env import UnusedEvalEnv, make_wrap_env_fn
 from bitouch_mjx.ppo.progress import ProgressFn, ProgressReporter, TimeLimitReached
-from bitouch_mjx.ppo.resolve import ConfigError, devices_to_use, make_env, planned_env_steps, prepare_run, warp_contacts_for
+from bitouch_mjx.ppo.resolve import ConfigError, Resolved, devices_to_use, planned_env_steps, resolve
 
 
 @dataclasses.dataclass
@@ -63,7 +64,7 @@ def _jsonable(x):
 
 # --- the driver -------------------------------------------------------------------------------------
 
-def train(task: str,
+def train(run: Resolved | str,
           ppo_config: ml_collections.ConfigDict | None = None,
           env_overrides: Mapping[str, Any] | None = None,
           logdir: str | Path | None = None,
@@ -72,22 +73,32 @@ def train(task: str,
           env=None,
           restore_from: str | Path | None = None,
           show_progress: bool = True) -> TrainResult:
-    """Train `task` with brax PPO.
+    """Train a task with brax PPO.
 
-    ppo_config: a config.ppo_config(...) (default: the task's 'cpu' preset). env_overrides: env config keys
-    (dotted for nested ones) on top of the preset's `env` section. logdir: where config.json, tensorboard
-    events and checkpoints go (None: nothing is written). progress_fn(step, scalars): called with every
-    batch of scalars logged. env: an environment object to use instead of envs.make(task, ...).
-    restore_from: a checkpoint or run dir to start from (params and normalizer; steps continue from it).
+    run: a resolve.resolve(...) (what the commands pass), or a task name, resolved here with ppo_config (a
+    config.ppo_config(...); default: the task's 'cpu' preset), env_overrides (env config keys, dotted for nested
+    ones, on top of the preset's `env` section) and restore_from (a checkpoint or run dir to start from: params
+    and normalizer; steps continue from it). logdir: where config.json, tensorboard events and checkpoints go
+    (None: nothing is written). progress_fn(step, scalars): called with every batch of scalars logged. env: an
+    environment object to use instead of the one the config describes.
     """
-    ppo_cfg, overrides, env_config, restored = prepare_run(task, ppo_config, env_overrides, restore_from, env)
+    if not isinstance(run, Resolved):
+        run = resolve(run, ppo=ppo_config, env=env_overrides, checkpoint=restore_from, resume=restore_from is not None)
+    task, ppo_cfg = run.task, run.ppo
     if not distributed.is_primary():  # brax logs and calls back on process 0 alone: the others write nothing
         logdir, progress_fn, show_progress = None, None, False
+    logdir = Path(logdir) if logdir is not None else None
+    if logdir is not None:  # before the env is built: a refused logdir costs nothing
+        try:
+            checkpoint.check_logdir(logdir, int(run.saved.get("step", 0)) if run.saved is not None else None)
+        except checkpoint.CheckpointError as e:
+            raise ConfigError(str(e)) from None
+    restored = run.load_checkpoint() if run.checkpoint is not None else None
     env_given = env is not None
     ndev = devices_to_use(ppo_cfg)
     worlds = int(ppo_cfg.num_envs) // (ndev * jax.process_count())  # per device
     if not env_given:
-        env = make_env(task, warp_contacts_for(overrides, worlds, worlds))
+        env = run.make_env(worlds)
     final_metrics = evaluation.eval_metric_names(env)
     reset_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing an MJX reset takes seconds: once
     env_metrics = tuple(reset_shape.metrics.keys())
@@ -95,22 +106,17 @@ def train(task: str,
     episode_length = int(env.config.episode_length)
     if episode_length <= 0:
         raise ConfigError("the env config has no positive episode_length")
-
-    logdir = Path(logdir) if logdir is not None else None
     if logdir is not None:
-        try:
-            checkpoint.check_logdir(logdir, restored.step if restored is not None else None)
-        except checkpoint.CheckpointError as e:
-            raise ConfigError(str(e)) from None
         logdir.mkdir(parents=True, exist_ok=True)
+
 
     step_offset = restored.step if restored is not None else 0
     run_config = _jsonable(dict(
         task=task,
         ppo=ppo_cfg.to_dict(),
         network=networks.normalised_network_config(ppo_cfg.network.to_dict()),
-        env_overrides=overrides,
-        env_config=env_config,
+        env_overrides={} if env_given else run.env_overrides,
+        env_config=env.config.to_dict() if env_given else run.env.to_dict(),
         observation_size={k: list(v.shape) for k, v in reset_shape.obs.items()},
         action_size=int(env.action_size),
         normalize_observations=bool(ppo_cfg.normalize_observations),
@@ -151,8 +157,8 @@ def train(task: str,
         if int(ppo_cfg.num_eval_episodes) > 0:
             if not eval_runner:
                 episodes = int(ppo_cfg.num_eval_episodes)
-                eval_overrides = warp_contacts_for(overrides, worlds, episodes)
-                eval_env = env if env_given or eval_overrides == overrides else make_env(task, eval_overrides)
+                warp = not env_given and run.env.get("impl") == "warp"
+                eval_env = run.make_env(episodes, worlds) if warp and episodes != worlds else env
                 eval_runner.append(evaluation.EpisodeRunner(eval_env, episodes, episode_length,
                                                             metric_names=final_metrics, make_policy=make_policy))
             result = eval_runner[0].run(params, seed=int(ppo_cfg.seed) + 1)

@@ -1,26 +1,30 @@
-"""Resolving a training run's configuration before anything is built: the checks brax would fail on, the env
-config from the preset's env section and the overrides, and a resumed checkpoint's agreement with the run.
-Every error is a ConfigError with one sentence, which the CLIs print as one line (exit 2)."""
+"""One resolution of a command's configuration, before anything is built or written:
+(task, preset, flags and --set, checkpoint) -> the PPO config and the env's whole config, both locked.
+
+    run = resolve("bi_push", "cpu", [("learning_rate", "1e-3"), ("tip_friction", 0.7)])
+    env = run.make_env(worlds=32)     # envs.make(run.task, run.env, ...)
+
+Besides: the checks brax would fail on, and a resumed checkpoint's agreement with the run. Every error is a
+ConfigError with one sentence, which the CLIs print as one line (exit 2).
+"""
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import jax
 import ml_collections
+from ml_collections.config_flags import config_path
 
 from bitouch_mjx import envs
-from bitouch_mjx.ppo import checkpoint, config as ppo_config_lib, networks
+from bitouch_mjx.ppo import checkpoint as ckpt_lib, config as ppo_config_lib, networks
+from bitouch_mjx.ppo.cli import HELP_KEY, SettingsHelp, nearest_keys, settings_help
 
 
 class ConfigError(ValueError):
     """Bad user input (sizes, divisibility, unknown task or key): the CLIs print it as one line."""
-
-
-def check_task(task: str) -> None:
-    if task not in envs.task_names():
-        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}")
 
 
 def devices_to_use(cfg: ml_collections.ConfigDict) -> int:
@@ -71,43 +75,167 @@ def planned_env_steps(cfg: ml_collections.ConfigDict) -> int:
     return per_epoch * per_training_step * resets * epochs
 
 
-def build_env_config(task: str, ppo_cfg: ml_collections.ConfigDict,
-                     env_overrides: Mapping[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(overrides to pass to make(), full env config) from the preset's env section plus `env_overrides`.
+@dataclasses.dataclass
+class Resolved:
+    """A command's configuration, resolved once."""
 
-    Unknown keys raise ConfigError. Dotted keys (reward_config.scales.x) are applied to the default config
-    and passed to make() as their top-level section.
+    task: str
+    ppo: ml_collections.ConfigDict  # locked
+    env: ml_collections.ConfigDict  # the env's whole config, locked
+    env_overrides: dict[str, Any]  # the top-level env keys set by the preset, a checkpoint or the settings
+    checkpoint: Path | None = None  # the checkpoint resumed or evaluated
+    saved: dict[str, Any] | None = None  # its config.json
+
+    def load_checkpoint(self) -> ckpt_lib.Checkpoint:
+        """The checkpoint's parameters and networks (its config as read here)."""
+        try:
+            return ckpt_lib.load(self.checkpoint, config=self.saved)
+        except ckpt_lib.CheckpointError as e:
+            raise ConfigError(str(e)) from None
+
+    def make_env(self, worlds: int | None = None, trained_worlds: int | None = None):
+        """The env for a batch of `worlds` (sizes MuJoCo Warp's contact buffer, see warp_contacts_for)."""
+        sized = {}
+        if worlds is not None and self.env.get("impl") == "warp":
+            sized = dict(warp_naconmax=warp_contacts_for(self.env, trained_worlds or worlds, worlds)["warp_naconmax"])
+        try:
+            return envs.make(self.task, self.env, **sized)
+        except (KeyError, ValueError, TypeError) as e:  # e.g. an image_mode the renderer does not know
+            raise ConfigError(f"cannot build env {self.task} with {self.env_overrides}: {e}") from None
+
+
+def resolve(task: str | None = None, preset: str | None = None, settings: Iterable[tuple[str, Any]] = (), *,
+            ppo: ml_collections.ConfigDict | None = None, env: Mapping[str, Any] | None = None,
+            checkpoint: str | Path | None = None, resume: bool = False,
+            nominal: bool = False, env_only: bool = False) -> Resolved:
+    """The run's PPO and env configs. Raises ConfigError, or cli.SettingsHelp for the key `help`.
+
+    task: a registered task (default: the checkpoint's). preset: a PPO preset (default 'cpu'; a resumed run
+    keeps its own PPO config unless one is named); ppo: a PPO config to start from instead. The env starts
+    from the task's defaults, then the preset's env section (or a checkpoint's env overrides, less its
+    randomisation if `nominal`), then `env`, then `settings`: (KEY, value) pairs for PPO or env keys (dotted
+    into sections; 'ppo.KEY' or 'env.KEY' where a name is both), a string
+    parsed as its field's type; `env_only` (evaluate, bench, scripts): env keys alone, and no preset's env
+    section unless `preset` names one. `resume`: continue the checkpoint's training (its network must match, and
+    bi_gather's curriculum goes on where it stopped).
     """
-    check_task(task)
-    env_cfg = ml_collections.ConfigDict(envs.default_config(task).to_dict())
-    merged = {**ppo_cfg.env.to_dict(), **dict(env_overrides or {})}
-    touched: list[str] = []
-    for key, value in merged.items():
-        if not ppo_config_lib.has_path(env_cfg, key):
-            raise ConfigError(f"unknown env config key {key!r} for task {task}")
-        if isinstance(value, str) and not isinstance(ppo_config_lib.get_path(env_cfg, key), str):
-            try:
-                ppo_config_lib.set_by_path(env_cfg, key, value)
-            except ValueError as e:
-                raise ConfigError(f"bad value for env key {key}: {e}") from None
-        else:
-            *parents, leaf = key.split(".")
-            node = ppo_config_lib.get_path(env_cfg, ".".join(parents)) if parents else env_cfg
-            try:  # a section's mapping sets the keys it names: an old run's reward_config keeps newer scales
-                envs.update_config(node, {leaf: value}, ".".join([task, *parents]))
-            except KeyError as e:
-                raise ConfigError(f"unknown env config key: {e.args[0]}") from None
-            except TypeError as e:
-                raise ConfigError(f"bad value for env key {key}: {e}") from None
-        touched.append(key.split(".")[0])
-    overrides = {}
-    for top in dict.fromkeys(touched):
-        value = env_cfg[top]
-        overrides[top] = value.to_dict() if isinstance(value, ml_collections.ConfigDict) else value
+    restored, saved = _read(checkpoint) if checkpoint is not None else (None, None)
+    task = task or (saved["task"] if saved else None)
+    if saved is not None and saved["task"] != task:
+        raise ConfigError(f"checkpoint {restored} is for task {saved['task']!r}, not {task!r}")
+    try:
+        env_cfg = envs.default_config(task)
+    except KeyError:
+        raise ConfigError(f"unknown task {task!r}; choose from {', '.join(envs.task_names()) or '(none)'}") from None
+    if ppo is not None:
+        ppo = ppo.copy_and_resolve_references()
+    elif resume and preset is None:  # keys added since the checkpoint was written take their defaults
+        ppo = ml_collections.ConfigDict({**ppo_config_lib.ppo_config(task).to_dict(), **saved["ppo"]})
+    else:
+        ppo = ppo_config_lib.ppo_config(task, preset or "cpu")
+    base = {} if env_only and preset is None else ppo.env.to_dict()
+    if saved is not None:  # the run's env (its overrides include its preset's env section)
+        base = ckpt_lib.run_env_overrides(saved, env_cfg)
+        if nominal:
+            base.pop("randomise", None)
+        if resume:
+            base = _continue_curriculum(base, saved)
+        with ppo.unlocked():
+            ppo.env = {}
+    ppo.lock()
+    env_cfg.lock()
+    touched = []
+    env_items = [(f"env.{k}", v) for k, v in envs.flatten({**base, **dict(env or {})}, env_cfg).items()]
+    for key, value in [*env_items, *settings]:
+        if key == HELP_KEY:
+            raise SettingsHelp(settings_help(None if env_only else ppo, env_cfg))
+        cfg, key = _target(key, ppo, env_cfg, env_only)
+        _assign(cfg, key, value, "env" if cfg is env_cfg else "PPO")
+        if cfg is env_cfg:
+            touched.append(key.split(".")[0])
+    if not env_only:
+        check_config(ppo)
     for key in ("image_size", "episode_length"):
-        if key in env_cfg and isinstance(env_cfg[key], int) and env_cfg[key] <= 0:
+        if isinstance(env_cfg.get(key), int) and env_cfg[key] <= 0:
             raise ConfigError(f"{key.replace('_', '-')} must be positive, got {env_cfg[key]}")
-    return overrides, env_cfg.to_dict()
+    if resume:
+        _check_resumable(restored, saved, ppo)
+    overrides = {k: env_cfg[k].to_dict() if isinstance(env_cfg[k], ml_collections.ConfigDict) else env_cfg[k]
+                 for k in dict.fromkeys(touched)}
+    return Resolved(task, ppo, env_cfg, overrides, restored, saved)
+
+
+def _target(key: str, ppo: ml_collections.ConfigDict, env_cfg: ml_collections.ConfigDict, env_only: bool):
+    """(the config a settings key belongs to, the key without its 'ppo.' or 'env.' prefix)."""
+    if key.startswith("env."):
+        return env_cfg, key[4:]
+    if key.startswith("ppo.") and not env_only:
+        return ppo, key[4:]
+    if not env_only and _has(ppo, key) and key.split(".")[0] != "env":
+        return ppo, key
+    if _has(env_cfg, key):
+        return env_cfg, key
+    old = envs.RENAMED_KEYS.get(key)
+    if old is not None:
+        raise ConfigError(f"env config key {key!r} is now {old[0]!r}; --set {old[0]}=...")
+    what, near = ("env config key", nearest_keys(key, env_cfg)) if env_only else (
+        "config key", nearest_keys(key, ppo, env_cfg))
+    raise ConfigError(f"unknown {what} {key!r}{near}; --set help lists them")
+
+
+def _has(cfg: ml_collections.ConfigDict, key: str) -> bool:
+    try:
+        config_path.get_value(key, cfg)
+    except (KeyError, AttributeError):
+        return False
+    return True
+
+
+def _assign(cfg: ml_collections.ConfigDict, key: str, value: Any, what: str) -> None:
+    """cfg[key] = value through ml_collections (its type checks), a string parsed as the field's type."""
+    try:
+        current = config_path.get_value(key, cfg)
+    except (KeyError, AttributeError):
+        raise ConfigError(f"unknown {what} config key {key!r}{nearest_keys(key, cfg)}") from None
+    given = value
+    try:
+        if isinstance(value, str) and not isinstance(current, str):
+            value = ppo_config_lib.parse_value(value, current)
+        cfg.update_from_flattened_dict({key: value})
+    except (TypeError, ValueError) as e:
+        why = str(e) if isinstance(e, ValueError) else f"expected {type(current).__name__}, got {given!r}"
+        raise ConfigError(f"bad value for {key}: {why}") from None
+
+
+def _read(path) -> tuple[Path, dict]:
+    """(a checkpoint's dir, its config): the checkpoint itself or a run dir's latest."""
+    try:
+        ckpt_dir = ckpt_lib.resolve(path)
+        return ckpt_dir, ckpt_lib.read_config(ckpt_dir, ckpt_lib.RUN_KEYS)
+    except ckpt_lib.CheckpointError as e:
+        raise ConfigError(str(e)) from None
+
+
+def _check_resumable(restored: Path, saved: dict, ppo: ml_collections.ConfigDict) -> None:
+    if networks.normalised_network_config(saved["network"]) != networks.normalised_network_config(
+            ppo.network.to_dict()):
+        raise ConfigError(f"the network config differs from that of checkpoint {restored}; "
+                          "resume with the checkpoint's network settings")
+    if bool(saved["normalize_observations"]) != bool(ppo.normalize_observations):
+        raise ConfigError("normalize_observations differs from the checkpoint's")
+
+
+def _continue_curriculum(env_overrides: dict, saved: dict) -> dict:
+    """A resumed run's env overrides, with bi_gather's one-run curriculum taken on from where it stopped."""
+    first = int(env_overrides.get("gum_objects_episodes", 0))
+    if first <= 0:
+        return env_overrides
+    from bitouch_mjx.envs import bi_gather
+
+    trained = int(saved.get("step", 0)) - ckpt_lib.start_step(saved)
+    left = bi_gather.objects_episodes_left(first, trained, int(saved["ppo"]["num_envs"]),
+                                           int(saved["env_config"]["episode_length"]))
+    return {**env_overrides, "gum_objects_episodes": left}
 
 
 def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds: int) -> dict[str, Any]:
@@ -122,45 +250,3 @@ def warp_contacts_for(overrides: Mapping[str, Any], from_worlds: int, to_worlds:
         per_world = -(-int(out["warp_naconmax"]) // max(int(from_worlds), 1))
         return dict(out, warp_naconmax=per_world * max(int(to_worlds), 1))
     return envs.warp_sized(out, to_worlds)
-
-
-def make_env(task: str, overrides: Mapping[str, Any]):
-    check_task(task)
-    try:
-        return envs.make(task, **overrides)
-    except (KeyError, ValueError, TypeError) as e:  # e.g. an image_mode the renderer does not know
-        raise ConfigError(f"cannot build env {task} with {dict(overrides)}: {e}") from None
-
-
-def prepare_run(task: str, ppo_cfg: ml_collections.ConfigDict | None = None,
-                env_overrides: Mapping[str, Any] | None = None, restore_from: str | Path | None = None,
-                env=None):
-    """Validate everything that can be checked without building the env; raises ConfigError.
-
-    Returns (ppo config, env overrides for make(), full env config, checkpoint to resume or None).
-    With `env` given (already built), env_overrides must be empty and its config is taken as is.
-    """
-    if env is None:
-        check_task(task)
-    ppo_cfg = ppo_cfg if ppo_cfg is not None else ppo_config_lib.ppo_config(task)
-    check_config(ppo_cfg)
-    restored = None
-    if restore_from is not None:
-        try:
-            restored = checkpoint.load(restore_from)
-        except checkpoint.CheckpointError as e:
-            raise ConfigError(str(e)) from None
-        if restored.config.get("task") != task:
-            raise ConfigError(f"checkpoint {restored.path} is for task {restored.config.get('task')!r}, not {task!r}")
-        if networks.normalised_network_config(restored.config["network"]) != networks.normalised_network_config(
-                ppo_cfg.network.to_dict()):
-            raise ConfigError(f"the network config differs from that of checkpoint {restored.path}; "
-                              "resume with the checkpoint's network settings")
-        if bool(restored.config["normalize_observations"]) != bool(ppo_cfg.normalize_observations):
-            raise ConfigError("normalize_observations differs from the checkpoint's")
-    if env is not None:
-        if env_overrides:
-            raise ConfigError("env_overrides cannot be applied to an env object that is passed in")
-        return ppo_cfg, {}, env.config.to_dict(), restored
-    overrides, env_config = build_env_config(task, ppo_cfg, env_overrides)
-    return ppo_cfg, overrides, env_config, restored
