@@ -93,13 +93,13 @@ def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_pa
     ppo.update(num_envs=8)
     overrides = {"gum_line": "tcps", "gum_objects_episodes": 3, "episode_length": EPISODE, "image_size": 8}
     run_config = {"task": "bi_gather", "step": 2 * 8 * EPISODE, "ppo": ppo, "env_overrides": overrides,
-                  "env_config": {**envs.default_config("bi_gather").to_dict(), **overrides}, "network": {},
+                  "env_config": {**envs.default_config("bi_gather").to_dict(), **overrides}, "network": ppo["network"],
                   "observation_size": {}, "action_size": 4, "normalize_observations": True}
     (ckpt / checkpoint.CONFIG_NAME).write_text(json.dumps(run_config, default=list))
     seen = []
 
-    def fake_train(task, ppo_cfg, env_overrides, logdir, **kw):
-        seen.append(env_overrides)
+    def fake_train(run, logdir, **kw):
+        seen.append(run.env_overrides)
         raise resolve.ConfigError("stop here")
 
     monkeypatch.setattr(driver, "train", fake_train)
