@@ -224,8 +224,9 @@ def test_the_paper_preset_has_128px_images_and_a_critic_that_sees_what_the_polic
 
 
 # --- shipped policies keep the task they were trained on ---------------------------------------------
+# bi_gather's shipped policy trained with today's defaults; the others before them.
 FORMER = {
-    "bi_gather": {"action": "forward"},
+    "bi_gather": {},
     "bi_push": {"episode_length": 400, "start_yaw": "path", "start_goal_max": 6,
                 "reward_config": {"scales": {"path_approach": 300.0}}},
     "bi_lift": {"start_indentation_range_m": [-0.005, 0.005]},
@@ -249,3 +250,5 @@ def test_a_shipped_policy_is_evaluated_on_the_task_it_was_trained_on(task):
     # A saved config that lacks a key (bi_gather's `action`) gets the value it trained with.
     lacking = dict(fresh, env_config={k: v for k, v in fresh["env_config"].items() if k != "action"})
     assert added(lacking) == ({"action": "forward"} if task == "bi_gather" else {})
+    if not FORMER[task]:  # trained with today's defaults: nothing is added to its own overrides
+        assert set(overrides) - set(checkpoint.OBSERVATION_KEYS) == set(envs.renamed(run["env_overrides"]))
