@@ -108,7 +108,7 @@ def test_make_rejects_unknown_task_and_key():
         envs.make("bi_juggle")
     with pytest.raises(KeyError, match="no config key"):
         envs.make("bi_push", not_a_key=1)
-    with pytest.raises(KeyError, match="bi_push.randomise has no config key 'friction'"):
+    with pytest.raises(KeyError, match="bi_push has no config key 'randomise.friction'"):
         envs.make("bi_push", randomise=dict(friction=(0.8, 1.2)))
     section = envs.make("bi_push", tactile_enabled=False, randomise=dict(tip_friction=(0.8, 1.2))).config.randomise
     assert section.tip_friction == (0.8, 1.2) and section.object_mass == (1.0, 1.0)  # the rest kept

@@ -1,4 +1,4 @@
-"""A tiny training of each real task runs end to end: train CLI → checkpoint → evaluate CLI, finite metrics.
+"""A tiny training of real tasks runs end to end: train CLI → checkpoint → evaluate CLI, finite metrics.
 bi_gather runs the paper's two-step curriculum in one run (object line, then the TCP line). bi_push's is the
 training notebook's (tests/test_notebooks.py)."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bitouch_mjx import envs, evaluate, train
-from bitouch_mjx.ppo import checkpoint
+from bitouch_mjx.ppo import checkpoint, resolve
 from tiny import NO_CALLBACK, TINY_SETTINGS, set_args
 
 EPISODE = 20  # short episodes: the evaluation rollout is episode_length steps long
@@ -40,8 +40,10 @@ def check_evaluation(logdir, task, tmp_path, capsys):
     return data
 
 
-# bi_push's tiny training is the training notebook's test (tests/test_notebooks.py), with the evaluate CLI
-@pytest.mark.parametrize("task", ["bi_reorient", "bi_lift"])
+# bi_push's tiny training is the training notebook's test (tests/test_notebooks.py). bi_lift has none: its
+# env is tests/test_envs.py's under the same training wrappers, and the train and evaluate path is the same for
+# every task; its 110 s kept the cold suite near its 15-minute budget.
+@pytest.mark.parametrize("task", ["bi_reorient"])
 def test_tiny_training_checkpoints_and_evaluates(task, tmp_path, capsys):
     logdir = tmp_path / "run"
     assert tiny_train(logdir, task) == 0
@@ -75,11 +77,12 @@ def test_bi_gather_one_run_curriculum_with_randomisation_trains_and_evaluates(tm
     assert sorted(data["groups"]["success_by_scheduled_perturbations"]) == ["1", "2"]
     # --nominal drops the run's randomisation and keeps its other overrides; --set still applies after it.
     # (Resolved without a rollout: one more bi_gather evaluation compiled for 77 s on a cold cache.)
-    nominal = evaluate.eval_overrides(ckpt.config, [("randomise.object_mass", "0.9,1.1")], nominal=True)
-    assert nominal["gum_line"] == "tcps" and nominal["image_size"] == 8
-    assert list(nominal["randomise"]["object_mass"]) == [0.9, 1.1]
-    assert list(nominal["randomise"].get("table_friction", [1.0, 1.0])) == [1.0, 1.0]
-    assert nominal["randomise"].get("image_noise", 0.0) == 0.0
+    nominal = resolve.resolve(checkpoint=logdir, settings=[("randomise.object_mass", "0.9,1.1")], nominal=True,
+                              env_only=True).env
+    assert nominal.gum_line == "tcps" and nominal.image_size == 8
+    assert list(nominal.randomise.object_mass) == [0.9, 1.1]
+    assert list(nominal.randomise.table_friction) == [1.0, 1.0]
+    assert nominal.randomise.image_noise == 0.0
 
 
 def test_a_resumed_one_run_curriculum_counts_the_episodes_already_trained(tmp_path, monkeypatch):
