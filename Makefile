@@ -25,7 +25,11 @@ $(BIN)/.installed-notebook: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e ".[notebook]"
 	touch $@ $(BIN)/.installed-runtime
 
-# Small but real PPO training on the CPU (the main job); pass flags with ARGS="--task bi_push".
+# The main job: a small PPO training on the CPU that learns its task in about 6 minutes: bi_lift from starts
+# up to 5 mm off or into the object (the task's default is the original's 5 mm squeeze, which holding still
+# already lifts), so that the policy must close the grip before it lifts; holding still gets 7 of 20 of these
+# (docs/results.md, "The CPU defaults"). ARGS="--task bi_push" replaces these flags.
+train: ARGS ?= --task bi_lift --set start_indentation_range_m=-0.005,0.005 --num-timesteps 262144
 train: $(BIN)/.installed-runtime
 	MUJOCO_GL=egl $(BIN)/python -m bitouch_mjx.train $(ARGS)
 

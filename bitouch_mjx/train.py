@@ -153,8 +153,8 @@ def achievement_lines(task: str, metrics: dict, total_env_steps: int) -> list[st
         theirs = {n: float(shipped["metrics"][n]["mean"]) for n in ours if "mean" in shipped["metrics"].get(n, {})}
         lines.append(f"compare: policies/{task} ({int(shipped.get('step', 0)):,} env steps) scores "
                      f"{', '.join(f'{n} {_fmt(v)}' for n, v in theirs.items())} over {shipped.get('episodes', '?')} "
-                     f"evaluation episodes (docs/results.md); a run of the cpu preset checks the whole path "
-                     f"(training, checkpoints, evaluation) and is not expected to get near it")
+                     f"evaluation episodes (docs/results.md, with the settings in its config.json, which may not be this "
+                     f"run's)")
     return lines
 
 
