@@ -48,6 +48,7 @@ import bitouch_mjx
 from bitouch_mjx import envs
 from bitouch_mjx.envs.wrappers import wrap_for_training
 from bitouch_mjx.models import scene
+from bitouch_mjx.observation import TACTILE_KEY
 from bitouch_mjx.ppo import cli, evaluation
 
 if not Path(bitouch_mjx.__file__).resolve().is_relative_to(site):
@@ -74,7 +75,7 @@ for _ in range(3):
 jax.block_until_ready(state)
 if not np.all(np.asarray(state.info["steps"]) == 3) or not np.isfinite(np.asarray(state.reward)).all():
     sys.exit(f"3 env steps: steps {np.asarray(state.info['steps'])}, reward {np.asarray(state.reward)}")
-tactile = np.asarray(state.obs["tactile"])
+tactile = np.asarray(state.obs[TACTILE_KEY])
 if tactile.shape != (4, 2, 32, 32):
     sys.exit(f"tactile images of shape {tactile.shape}")
 print(f"bi_reorient: reset and 3 steps of 4 envs in {time.perf_counter() - t:.1f} s (compiles included)")

@@ -36,6 +36,7 @@ def main():
     from bitouch_mjx.deploy import arms, export, gan, goals
     from bitouch_mjx.models import mg400
     from bitouch_mjx import envs
+    from bitouch_mjx.observation import TACTILE_KEY
     from bitouch_mjx.ppo import cli
 
     cli.use_compilation_cache()
@@ -70,7 +71,7 @@ def main():
     tracker = goals.start(env, tcp, **goal)
     print(f"goal observation    {per_call_ms(lambda: tracker.observation(target)):6.3f} ms")
     obs = {"proprio": np.zeros(policy.proprio_size, np.float32),
-           "tactile": np.zeros(policy.tactile_shape, np.float32)}
+           TACTILE_KEY: np.zeros(policy.tactile_shape, np.float32)}
     print(f"numpy policy        {per_call_ms(lambda: policy(obs)):6.3f} ms")
     config = gan.GanConfig(image_size=args.gan_size)
     params = gan.init(config, jax.random.PRNGKey(0)).generator_params
@@ -93,7 +94,8 @@ def aruco_step():
         frame[y:y + 40, x:x + 40] = cv2.aruco.generateImageMarker(dictionary, i, 40, borderBits=1)
     marker = aruco.ObjectMarker(0, 0.03)
     config = aruco.TrackerConfig(camera_matrix=[[900, 0, 640], [0, 900, 360], [0, 0, 1]], dist_coeffs=[],
-                                 table_markers={10: (0.0, 0.0, 0.0)}, table_marker_size_m=0.04, objects=(marker,))
+                                 table_markers={3: (0.0, 0.0, 0.0), 4: (0.2, 0.0, 0.0), 5: (0.0, 0.2, 0.0)},
+                                 table_marker_size_m=0.04, objects=(marker,))
     detect = aruco.Detector(config.dictionary)
 
     def step():
