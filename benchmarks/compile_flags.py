@@ -18,6 +18,8 @@ SETTINGS = {
     "llvm_no_expensive_passes": {"XLA_FLAGS": "--xla_llvm_disable_expensive_passes=true"},
     "backend_opt_level=1": {"XLA_FLAGS": "--xla_backend_optimization_level=1"},
     "backend_opt_level=0": {"XLA_FLAGS": "--xla_backend_optimization_level=0"},
+    # what the test suite compiles with (tests/tiny.py)
+    "tests": {"XLA_FLAGS": "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"},
 }
 
 
