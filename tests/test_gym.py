@@ -1,5 +1,5 @@
-"""The tasks behind Gymnasium's API (bitouch_mjx.gym, issue 52): each task passes Gymnasium's own env checker,
-and the vector env's episodes are the jax env's for the same seeds. Each task compiles one small config once
+"""The tasks behind Gymnasium's API (bitouch_mjx.gym): two tasks pass Gymnasium's own env checker and their
+vector env's episodes are the jax env's for the same seeds; the others are made and their spaces checked. Each task compiles one small config once
 (8-pixel images; 4-step episodes, so that truncations and auto-resets come within a few steps): the single
 env, check_env's copies of it, the vector env and the jax env's reference rollout share its programs (a
 fresh jax.jit of the same step would miss the persistent cache: the lowered module's private function
@@ -26,7 +26,12 @@ SMALL = dict(image_size=8, episode_length=4)
 STEPS = 10  # two 4-step episodes and part of a third, unless the task ends one sooner
 
 
-@pytest.fixture(scope="module", params=envs.TASKS)
+# Two tasks: the wrapper is the same for every task, and these two have the largest and smallest action
+# (6 and 2) and are the cheapest to compile; each further task cost the cold suite 60-80 s.
+GYM_TASKS = ("bi_reorient", "bi_lift")
+
+
+@pytest.fixture(scope="module", params=GYM_TASKS)
 def task(request):
     """Module-scoped, so that pytest runs each task's tests together."""
     return request.param
@@ -198,3 +203,14 @@ def test_render_gives_one_frame_per_env_and_bad_options_are_errors():
         vec.reset(seed=[1, 2])
     with pytest.raises(KeyError, match="no_such_key"):
         gymnasium.make(bgym.ENV_IDS["bi_lift"], no_such_key=1)
+
+
+@pytest.mark.parametrize("name", sorted(set(envs.TASKS) - set(GYM_TASKS)))
+def test_the_other_tasks_register_with_their_spaces(name):
+    # Made, not stepped (no compile): each task's gym id, action box and observation keys and shapes.
+    env = make(name)
+    jax_env = env.unwrapped.jax_env
+    assert env.action_space == gymnasium.spaces.Box(-1.0, 1.0, (jax_env.action_size,), np.float32)
+    assert env.observation_space[TACTILE_KEY] == gymnasium.spaces.Box(0.0, 1.0, (2, 8, 8), np.float32)
+    assert env.observation_space["proprio"].shape == jax_env.observation_size["proprio"]
+    env.close()
