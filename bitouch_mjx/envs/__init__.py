@@ -85,15 +85,22 @@ def flatten(overrides: Mapping, cfg: ml_collections.ConfigDict) -> dict[str, Any
     return out
 
 
+def has_key(cfg: ml_collections.ConfigDict, key: str) -> bool:
+    """Whether `cfg` has the dotted `key`."""
+    try:
+        config_path.get_value(key, cfg)
+    except (KeyError, AttributeError):
+        return False
+    return True
+
+
 def update_config(cfg: ml_collections.ConfigDict, overrides: Mapping, where: str) -> None:
     """`overrides` set on `cfg` by ml_collections (dotted keys, or a dict for a section: see flatten), with its
     type checks (TypeError); KeyError for a key `cfg` lacks."""
     flat = flatten(overrides, cfg)
     for key in flat:
-        try:
-            config_path.get_value(key, cfg)
-        except (KeyError, AttributeError):
-            raise KeyError(f"{where} has no config key {key!r}") from None
+        if not has_key(cfg, key):
+            raise KeyError(f"{where} has no config key {key!r}")
     cfg.update_from_flattened_dict(flat)
 
 

@@ -171,9 +171,9 @@ def _target(key: str, ppo: ml_collections.ConfigDict, env_cfg: ml_collections.Co
         return env_cfg, key[4:]
     if key.startswith("ppo.") and not env_only:
         return ppo, key[4:]
-    if not env_only and _has(ppo, key) and key.split(".")[0] != "env":
+    if not env_only and envs.has_key(ppo, key) and key.split(".")[0] != "env":
         return ppo, key
-    if _has(env_cfg, key):
+    if envs.has_key(env_cfg, key):
         return env_cfg, key
     old = envs.RENAMED_KEYS.get(key)
     if old is not None:
@@ -181,14 +181,6 @@ def _target(key: str, ppo: ml_collections.ConfigDict, env_cfg: ml_collections.Co
     what, near = ("env config key", nearest_keys(key, env_cfg)) if env_only else (
         "config key", nearest_keys(key, ppo, env_cfg))
     raise ConfigError(f"unknown {what} {key!r}{near}; --set help lists them")
-
-
-def _has(cfg: ml_collections.ConfigDict, key: str) -> bool:
-    try:
-        config_path.get_value(key, cfg)
-    except (KeyError, AttributeError):
-        return False
-    return True
 
 
 def _assign(cfg: ml_collections.ConfigDict, key: str, value: Any, what: str) -> None:
